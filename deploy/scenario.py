@@ -77,15 +77,22 @@ class Distribution:
 
 @dataclass(frozen=True)
 class NetworkSpec:
-    """How the processes of a run find each other (the launcher starts the router)."""
+    """How the processes of a run find each other (the launcher starts the router).
+
+    ``mode`` defaults to ``client`` when there is a router (every process talks only to
+    it: no peer mesh, whose links and routing tables grow with N squared) and to ``peer``
+    without one.
+    """
 
     router: bool = True
     router_listen: str = "tcp/127.0.0.1:7447"
-    mode: str = "peer"
+    mode: str = ""
     multicast: bool = False
     zenoh_config_file: str = ""
 
     def __post_init__(self) -> None:
+        if not self.mode:
+            object.__setattr__(self, "mode", "client" if self.router else "peer")
         _require(
             "/" in self.router_listen,
             "router_listen",

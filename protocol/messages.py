@@ -243,7 +243,62 @@ def _checker(tp: Any) -> Callable[[Any, str], Any]:
                 return _check(tp, value, where)
 
             return check_map
+    elif tp is Json or tp == dict[str, Any]:
+
+        def check_json(value: Any, where: str) -> Any:
+            if type(value) is dict and _plain_json(value, 0):
+                return value
+            return _check(tp, value, where)
+
+        return check_json
     return functools.partial(_check, tp)
+
+
+_JSON_LEAVES = frozenset((bool, int, type(None)))
+
+
+def _plain_json(value: Any, depth: int) -> bool:
+    """Whether ``_check_json`` would accept ``value`` unchanged (plain lists, string keys,
+    finite floats, short strings, within the limits): a loop of type tests without the
+    error paths, so the world's ground truth in every message is cheap to check."""
+    if depth >= MAX_DEPTH:  # conservative: the general path judges the deepest levels
+        return False
+    tv = type(value)
+    if tv is dict:
+        if len(value) > MAX_ITEMS:
+            return False
+        for k, v in value.items():
+            if type(k) is not str:
+                return False
+            tk = type(v)
+            if tk in _JSON_LEAVES:
+                continue
+            if tk is float:
+                if v - v != 0.0:  # inf or nan
+                    return False
+            elif tk is str:
+                if len(v) > MAX_STR * 16:
+                    return False
+            elif not _plain_json(v, depth + 1):
+                return False
+        return True
+    if tv is list:
+        if len(value) > MAX_ITEMS:
+            return False
+        for v in value:
+            tk = type(v)
+            if tk in _JSON_LEAVES:
+                continue
+            if tk is float:
+                if v - v != 0.0:
+                    return False
+            elif tk is str:
+                if len(v) > MAX_STR * 16:
+                    return False
+            elif not _plain_json(v, depth + 1):
+                return False
+        return True
+    return False  # tuples, subclasses, anything else: the general path decides
 
 
 _FIELD_CHECKS: dict[type, tuple[tuple[str, Callable[[Any, str], Any], str], ...]] = {}

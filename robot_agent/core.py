@@ -175,7 +175,12 @@ class RobotAgent:
 
     def subscriptions(self) -> list[str]:
         k, r = self.keys, self.rid
-        mates = [key for m in self.teammates for key in (k.all_shared(m), k.all_comm(m))]
+        if not self.teammates:
+            mates = []
+        elif self.spec.teammates is None:  # the whole fleet: two wildcards, not 2 (N - 1) keys
+            mates = [k.all_robots("shared/*"), k.all_robots("comm/*")]
+        else:
+            mates = [key for m in self.teammates for key in (k.all_shared(m), k.all_comm(m))]
         group = [k.group_demos(self.group)] if self.group else []
         held = [k.status(m) for m in self.predecessors]
         return [k.obs(r), k.act_done(r), k.demo(r), *mates, *group, *held]
@@ -203,6 +208,8 @@ class RobotAgent:
         if parsed is None:
             return
         if parsed.kind in (KeyKind.SHARED, KeyKind.COMM):
+            if parsed.owner == self.rid:  # its own updates, heard on the fleet wildcard
+                return
             self._on_teammate(key, parsed.kind, parsed.owner, parsed.name, payload)
             return
         if parsed.kind in (KeyKind.GROUP_DEMOS, KeyKind.GROUP_POOL):
@@ -363,6 +370,11 @@ class RobotAgent:
         self.acting = None
         self._acting_done_at = time  # decide on an observation taken after the action
         self.mode = Mode.AUTONOMOUS
+        # The world's observation at the action's end may arrive before its act/done
+        # (two publishers, no order between them): decide on it now, not one period late.
+        if self.state is not None and self.state_time >= time and self._policy_ready():
+            self._decide()
+            self._maybe_heartbeat()
 
     def _on_new_episode(self, episode: int) -> None:
         if self.episode > 0 and self._episode_autonomous > 0:

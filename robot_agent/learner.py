@@ -22,8 +22,6 @@ from scipy.spatial import cKDTree
 from scipy.special import expit, logsumexp
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
 from sklearn.calibration import CalibratedClassifierCV
-from sklearn.frozen import FrozenEstimator
-from sklearn.mixture import GaussianMixture
 from sklearn.model_selection import StratifiedKFold
 from sklearn.svm import SVC
 from sklearn.utils import check_random_state
@@ -106,6 +104,8 @@ class CalibratedSVC(ClassifierMixin, BaseEstimator):
             )
             model = CalibratedClassifierCV(svc, method="sigmoid", ensemble=False, cv=splitter)
         else:
+            from sklearn.frozen import FrozenEstimator  # rare: imported only when needed
+
             everything = np.arange(len(y))
             model = CalibratedClassifierCV(
                 FrozenEstimator(svc.fit(X, y)), method="sigmoid", cv=[(everything, everything)]
@@ -141,6 +141,8 @@ class GaussianMixtureClassifier(ClassifierMixin, BaseEstimator):
 
     def fit(self, X: ArrayLike, y: ArrayLike) -> GaussianMixtureClassifier:
         """Fit one full-covariance mixture per class and the class priors."""
+        from sklearn.mixture import GaussianMixture  # here: SVM robots never load it (~7 MB)
+
         X = np.asarray(X, dtype=np.float64)
         self.classes_, y_idx, counts = np.unique(
             np.asarray(y), return_inverse=True, return_counts=True
@@ -214,8 +216,7 @@ def _svm_fast_proba(clf: CalibratedSVC) -> Proba:
     """
     pair = clf.model_.calibrated_classifiers_[0]
     svc = pair.estimator
-    if isinstance(svc, FrozenEstimator):
-        svc = svc.estimator
+    svc = getattr(svc, "estimator", svc)  # the SVC inside a FrozenEstimator (an SVC has none)
     sv = np.ascontiguousarray(svc.support_vectors_)
     gamma = float(svc._gamma)
     slope = np.array([cal.a_ for cal in pair.calibrators])

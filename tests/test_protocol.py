@@ -195,3 +195,50 @@ def test_protocol_doc_matches_code():
     assert f"{BEGIN}\n{message_tables()}{END}" in doc, "regenerate: python -m protocol.docgen"
     for tag in message_types():
         assert f"`{tag}`" in doc
+
+
+_JSONISH = st.recursive(
+    st.one_of(
+        st.none(),
+        st.booleans(),
+        st.integers(),
+        st.floats(),  # nan and inf included: they must be refused
+        st.text(max_size=5),
+        st.just("x" * 5000),  # longer than a Json string may be
+        st.binary(max_size=3),  # not a plain value
+    ),
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4),
+        st.tuples(inner, inner),
+        st.dictionaries(st.one_of(st.text(max_size=3), st.integers()), inner, max_size=4),
+    ),
+    max_leaves=40,
+)
+
+
+def _outcome(check, value):
+    try:
+        return ("ok", check(value))
+    except ProtocolError as exc:
+        return ("error", str(exc))
+
+
+@given(st.dictionaries(st.text(max_size=3), _JSONISH, max_size=4))
+def test_json_fast_check_agrees_with_the_general_rules(value):
+    """The compiled Json check (every snapshot's ground truth) accepts, refuses and
+    reports exactly as the general recursive one."""
+    from protocol.messages import Json, _check, _checker
+
+    fast = _outcome(lambda v: _checker(Json)(v, "truth"), value)
+    general = _outcome(lambda v: _check(Json, v, "truth"), value)
+    assert fast == general
+
+
+def test_json_fast_check_refuses_too_deep_nesting():
+    from protocol.messages import MAX_DEPTH, Json, _checker
+
+    deep: dict = {"leaf": 1}
+    for _ in range(MAX_DEPTH + 1):
+        deep = {"d": deep}
+    with pytest.raises(ProtocolError, match="nested deeper"):
+        _checker(Json)(deep, "truth")
