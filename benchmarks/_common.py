@@ -135,11 +135,13 @@ def session_name(prefix: str) -> str:
     return f"{prefix}{os.getpid()}-{uuid.uuid4().hex[:6]}"
 
 
-def peer_config(session: str, connect: Iterable[str] = (), listen: Iterable[str] = ()):
-    """The processes' zenoh config: peer mode, explicit loopback endpoints, no multicast."""
+def bench_config(
+    session: str, connect: Iterable[str] = (), listen: Iterable[str] = (), mode: str = "peer"
+):
+    """The processes' zenoh config: explicit loopback endpoints, no multicast."""
     return SessionConfig(
         session=session,
-        mode="peer",
+        mode=mode,
         connect=tuple(connect),
         listen=tuple(listen),
         multicast=False,

@@ -53,12 +53,12 @@ from _common import (
     RESULTS_DIR,
     Children,
     LoadWatch,
+    bench_config,
     console,
     fmt,
     fmt_ratio,
     free_port,
     machine_info,
-    peer_config,
     percentiles_us,
     process_cpu_s,
     profiled,
@@ -287,7 +287,7 @@ def run_hub(args: argparse.Namespace) -> None:
     window = Window()
     with tempfile.TemporaryDirectory() as tmp:
         sc = make_scenario(n, args.session, tmp)
-        net = peer_config(args.session, connect=(args.endpoint,))
+        net = bench_config(args.session, connect=(args.endpoint,))
         with TimedTransport(net) as transport:
             hub = build_hub(HubConfig(sc, net), transport)
             arrivals: dict[str, float] = {}
@@ -355,7 +355,7 @@ def run_echo(args: argparse.Namespace) -> None:
     size = sizes()
     window = Window()
     reply = bytes(size["demo"])
-    with ZenohTransport(peer_config(args.session, connect=(args.endpoint,))) as transport:
+    with ZenohTransport(bench_config(args.session, connect=(args.endpoint,))) as transport:
         session = transport.session
         block = zenoh.CongestionControl.BLOCK
         publishers = {
@@ -557,7 +557,7 @@ class Loader:
 
 
 def run_loader(args: argparse.Namespace) -> None:
-    with ZenohTransport(peer_config(args.session, connect=(args.endpoint,))) as transport:
+    with ZenohTransport(bench_config(args.session, connect=(args.endpoint,))) as transport:
         loader = Loader(args, transport)
         demos: queue.Queue[tuple[str, bytes]] = queue.Queue()
         handles = []

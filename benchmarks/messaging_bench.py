@@ -17,10 +17,12 @@ Bare path: ``publisher.put`` of the same number of bytes on the same session and
 subscriber callback that stamps the time as the sample arrives.
 
 Layout: sender and receiver are separate processes (subprocess, never a fork after
-``zenoh.open``), both zenoh peers with multicast off. ``--layout router`` (default, the
-deployment's layout): both connect to the project's router process on
-``tcp/127.0.0.1:<port>``; ``--layout peer``: the receiver listens on a loopback port and
-the sender connects to it. One-way latency is the receiver's ``time.monotonic()`` minus
+``zenoh.open``), multicast off. ``--layout client`` (default, the deployment's layout
+since processes are zenoh clients of the run's router): both are clients of the
+project's router process on ``tcp/127.0.0.1:<port>``, so every sample goes through it;
+``--layout router``: both are peers connected to that router (they may then link
+directly); ``--layout peer``: no router, the receiver listens on a loopback port and the
+sender connects to it. One-way latency is the receiver's ``time.monotonic()`` minus
 the sender's (CLOCK_MONOTONIC, one clock for the whole machine on Linux), carried in the
 message itself: the envelope's ``time`` field (the Outbox's clock) or the first bytes of
 the bare payload. Messages are sent one at a time, ``--gap-us`` apart (so latency, not
@@ -49,12 +51,12 @@ from _common import (
     RESULTS_DIR,
     Children,
     LoadWatch,
+    bench_config,
     console,
     fmt,
     fmt_ratio,
     free_port,
     machine_info,
-    peer_config,
     percentiles_us,
     process_cpu_s,
     ratio,
@@ -146,11 +148,13 @@ def payload_sizes() -> dict[str, int]:
 
 
 def _network(args: argparse.Namespace, listen: bool) -> Any:
+    if args.layout == "client":
+        return bench_config(args.session, connect=(args.endpoint,), mode="client")
     if args.layout == "router":
-        return peer_config(args.session, connect=(args.endpoint,))
+        return bench_config(args.session, connect=(args.endpoint,))
     if listen:
-        return peer_config(args.session, listen=(args.endpoint,))
-    return peer_config(args.session, connect=(args.endpoint,))
+        return bench_config(args.session, listen=(args.endpoint,))
+    return bench_config(args.session, connect=(args.endpoint,))
 
 
 # -- receiver process ------------------------------------------------------------------------
@@ -336,7 +340,7 @@ def run_once(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
         *("--gap-us", str(args.gap_us), "--seed", str(args.seed)),
     ]
     with Children() as children:
-        if args.layout == "router":
+        if args.layout in ("client", "router"):
             children.router(port)
         receiver = children.start([script, "--role", "receiver", *common])
         wait_ready(receiver)
@@ -378,7 +382,7 @@ def main() -> None:
     parser.add_argument("--count", type=int, default=None, help="messages per path and kind")
     parser.add_argument("--warmup", type=int, default=None, help="warm-up rounds, not counted")
     parser.add_argument("--gap-us", type=float, default=1000.0, help="pause between messages")
-    parser.add_argument("--layout", choices=("router", "peer"), default="router")
+    parser.add_argument("--layout", choices=("client", "router", "peer"), default="client")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--out", type=Path, default=RESULTS, help="JSON result file")
     parser.add_argument("--role", choices=("main", "sender", "receiver"), default="main")

@@ -3,7 +3,7 @@
 For each robot count N a whole session runs as separate OS processes, as ``flexmlfd up``
 starts them: the project's router (``flexmlfd router``, ``tcp/127.0.0.1:<port>``,
 multicast off), the world (``flexmlfd world``, kind beacon) and N robots (``flexmlfd
-robot``), all zenoh peers connected to the router, from a per-N variant of
+robot``), all zenoh clients of the router (``--zenoh-mode``), from a per-N variant of
 deploy/scenarios/beacon3.toml (``count = N``, speed 1.0, learners with ``fit_in =
 "thread"``, episodes of ``EPISODE_TIMEOUT`` = 30 s instead of 120 s, no hub). Before a
 robot starts, its SQLite store is filled with demonstrations (``DemoStore.add``): states
@@ -135,8 +135,8 @@ def child_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--zenoh-mode",
         choices=("peer", "client"),
-        default="peer",
-        help="zenoh mode of every process but the router (the scenario's default: peer)",
+        default="client",
+        help="zenoh mode of every process but the router (the scenario's default: client)",
     )
 
 
@@ -224,7 +224,7 @@ def write_scenario(
     data_dir: Path,
     endpoint: str,
     speed: float,
-    mode: str = "peer",
+    mode: str = "client",
     episode_timeout: float = 0.0,
 ) -> Scenario:
     """beacon3.toml with N robots, this run's session, data directory and router, at
@@ -714,7 +714,7 @@ class FleetConfig:
     demos: int
     speed: float = 1.0
     seed: int = 1
-    zenoh_mode: str = "peer"  # of every process but the router
+    zenoh_mode: str = "client"  # of every process but the router
     episode_timeout: float = EPISODE_TIMEOUT
     profile_dir: Path | None = None
     startup_timeout: float = 0.0  # 0: 60 s + 8 s per robot
