@@ -10,16 +10,19 @@ autonomous accuracy against the oracle on those fresh episodes.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import socket
 import statistics
 import subprocess
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import psutil
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from deploy.scenario import load_scenario
@@ -79,11 +82,58 @@ def run_trial(scenario: str, seed: int, out: Path, cfg: ExperimentConfig) -> dic
         str(cfg.trial_timeout),
     ]
     out.parent.mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
     with out.with_name(f"{out.name}-up.log").open("wb") as log:  # `up` clears ``out``
-        code = subprocess.run(argv, stdout=log, stderr=subprocess.STDOUT, check=False).returncode
+        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+        peak = TreeMemory(proc.pid)
+        while proc.poll() is None:
+            peak.sample()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=MEMORY_SAMPLE_PERIOD)
     summary_file = out / "summary.json"
     summary = json.loads(summary_file.read_text()) if summary_file.exists() else {}
-    return {"seed": seed, "ok": code == 0 and summary.get("phase") == "done", **summary}
+    resources = {"wall_s": time.monotonic() - started, **peak.report()}
+    ok = proc.returncode == 0 and summary.get("phase") == "done"
+    return {"seed": seed, "ok": ok, **summary, "resources": resources}
+
+
+MEMORY_SAMPLE_PERIOD = 1.0  # wall seconds
+
+
+class TreeMemory:
+    """Peak resident memory of a run: `up` and every process it started, sampled."""
+
+    def __init__(self, pid: int) -> None:
+        self._root = psutil.Process(pid)
+        self.peak_rss = 0
+        self.peak_processes = 0
+        self.peak_robot_rss = 0
+
+    def sample(self) -> None:
+        try:
+            procs = [self._root, *self._root.children(recursive=True)]
+        except psutil.Error:
+            return
+        total, robot = 0, 0
+        for p in procs:
+            try:
+                rss = p.memory_info().rss
+                total += rss
+                if "robot" in p.cmdline()[3:5]:  # python -m deploy.cli robot ...
+                    robot = max(robot, rss)
+            except psutil.Error:  # it ended meanwhile
+                continue
+        self.peak_rss = max(self.peak_rss, total)
+        self.peak_processes = max(self.peak_processes, len(procs))
+        self.peak_robot_rss = max(self.peak_robot_rss, robot)
+
+    def report(self) -> dict[str, float]:
+        mb = 1024 * 1024
+        return {
+            "peak_rss_mb": self.peak_rss / mb,
+            "peak_processes": self.peak_processes,
+            "peak_robot_rss_mb": self.peak_robot_rss / mb,
+        }
 
 
 COORDINATION = ("shared", "comm")

@@ -40,6 +40,8 @@ METRICS = (  # (key, label) of each per-trial figure, in table and plot order
     ("queue_max", "simultaneous requests, max"),
     ("idle_per_robot", "robot idle (waiting) time (s)"),
     ("eval_success", "eval episodes solved (share)"),
+    ("wall_s", "wall time (s)"),
+    ("peak_rss_mb", "peak memory, all processes (MB)"),
 )
 
 
@@ -133,6 +135,8 @@ def trial_metrics(summary: dict[str, Any]) -> dict[str, float | None]:
         if robots
         else None,
         "eval_success": outcomes.get("success", 0) / judged if judged else None,
+        "wall_s": summary.get("resources", {}).get("wall_s"),
+        "peak_rss_mb": summary.get("resources", {}).get("peak_rss_mb"),
     }
 
 
@@ -195,7 +199,7 @@ def plot(rows: list[dict[str, Any]], out: Path, default_selection: str) -> list[
 
     paths = []
     by_mode = [r for r in rows if r["selection"] == default_selection]
-    fig, axes = plt.subplots(2, 5, figsize=(20, 7))
+    fig, axes = plt.subplots(3, 4, figsize=(17, 10))
     for ax, (key, label) in zip(axes.flat, METRICS, strict=True):
         for mode in MODES:
             pts = sorted(

@@ -1,0 +1,77 @@
+"""The study commands (`flexmlfd experiment`, `flexmlfd scale`) over real processes: each
+trial is a whole `flexmlfd up` run, and the tables, JSON and plots come from its summary."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import REPO
+
+pytestmark = pytest.mark.integration
+
+
+def flexmlfd(*args: str, timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "deploy.cli", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def test_scale_runs_each_cell_and_reports_load_time_and_memory(tmp_path):
+    out = tmp_path / "scale"
+    done = flexmlfd(
+        "scale",
+        "deploy/scenarios/beacon3.toml",
+        *("--robots", "1,2", "--modes", "synchronous", "--trials", "1"),
+        *("--speed", "10", "--max-sim-time", "40", "--out", str(out)),
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    report = json.loads((out / "results.json").read_text())
+    rows = {r["n"]: r for r in report["rows"]}
+    assert set(rows) == {1, 2}
+    for n, row in rows.items():
+        (trial,) = row["runs"]
+        assert len(trial["robots"]) == n, "each robot of the variant ran and reported"
+        assert trial["metrics"]["demos_total"] > 0, "the scripted teacher taught in 40 sim s"
+        assert 0 < trial["metrics"]["busy_share"] <= 1
+        res = trial["resources"]
+        # up, router, world, hub and n robots, each its own OS process
+        assert res["peak_processes"] >= 4 + n
+        assert res["wall_s"] >= 40 / 10, "40 sim s at speed 10 take at least 4 wall s"
+        assert 30 < res["peak_robot_rss_mb"] < res["peak_rss_mb"]
+        assert row["peak_rss_mb"]["mean"] == pytest.approx(res["peak_rss_mb"])
+    # more robots, more processes and memory: the figures are measured, not copied
+    assert rows[2]["runs"][0]["resources"]["peak_processes"] > rows[1]["runs"][0]["resources"][
+        "peak_processes"
+    ]
+    table = (out / "results.md").read_text()
+    assert "peak memory, all processes (MB)" in table
+    assert table.count("| synchronous |") == 2
+    assert (out / "scale.png").stat().st_size > 10_000
+
+
+def test_experiment_tabulates_trials_of_a_task(tmp_path):
+    out = tmp_path / "exp"
+    done = flexmlfd(
+        "experiment",
+        "deploy/scenarios/task1.toml",
+        *("--trials", "2", "--speed", "20", "--out", str(out)),
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    report = json.loads((out / "results.json").read_text())
+    (row,) = [r for r in report["rows"] if r["scenario"] == "task1"]
+    assert row["completed"] == 2, "both trials learned to completion"
+    assert row["seeds"] == [1, 2]
+    assert row["demonstrations"]["n"] == 4, "two robots in each of two trials"
+    assert "| task1 |" in (out / "results.md").read_text()
+    assert (out / "results.png").stat().st_size > 10_000
