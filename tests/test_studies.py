@@ -50,9 +50,10 @@ def test_scale_runs_each_cell_and_reports_load_time_and_memory(tmp_path):
         assert 30 < res["peak_robot_rss_mb"] < res["peak_rss_mb"]
         assert row["peak_rss_mb"]["mean"] == pytest.approx(res["peak_rss_mb"])
     # more robots, more processes and memory: the figures are measured, not copied
-    assert rows[2]["runs"][0]["resources"]["peak_processes"] > rows[1]["runs"][0]["resources"][
-        "peak_processes"
-    ]
+    assert (
+        rows[2]["runs"][0]["resources"]["peak_processes"]
+        > rows[1]["runs"][0]["resources"]["peak_processes"]
+    )
     table = (out / "results.md").read_text()
     assert "peak memory, all processes (MB)" in table
     assert table.count("| synchronous |") == 2
