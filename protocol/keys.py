@@ -8,6 +8,7 @@ See docs/protocol.md for the table of keys.
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 from enum import StrEnum
@@ -172,29 +173,37 @@ class Keys:
 
     # -- parsing ---------------------------------------------------------------------------
     def parse(self, key: str) -> ParsedKey:
-        """Take a concrete key of this session apart; ProtocolError if it is not one of ours."""
-        prefix = self.root + "/"
-        if not key.startswith(prefix):
-            raise ProtocolError(f"key {key!r} is not under {prefix!r}")
-        chunks = tuple(key[len(prefix) :].split("/"))
-        head, rest = chunks[0], chunks[1:]
-        if head == "robot" and rest:
-            rid, tail = check_id(rest[0], "robot id"), rest[1:]
-            if tail in _ROBOT_SUFFIXES:
-                return ParsedKey(_ROBOT_SUFFIXES[tail], rid)
-            if len(tail) == 2 and tail[0] in ("shared", "comm"):
-                return ParsedKey(KeyKind(tail[0]), rid, check_id(tail[1], "name"))
-        elif head == "hub" and rest:
-            hid = check_id(rest[0], "hub id")
-            if len(rest) == 1:
-                return ParsedKey(KeyKind.HUB_TOKEN, hid)
-            if rest[1:] == ("teacher",):
-                return ParsedKey(KeyKind.TEACHER, hid)
-        elif head == "world" and rest in (("clock",), ("snapshot",), ("alive",)):
-            return ParsedKey(KeyKind(f"world/{rest[0]}"))
-        elif head == "group" and len(rest) == 2 and rest[1] == "demos":
-            return ParsedKey(KeyKind.GROUP_DEMOS, check_id(rest[0], "group id"))
-        elif head == "group" and len(rest) == 3 and rest[1] == "pool":
-            gid = check_id(rest[0], "group id")
-            return ParsedKey(KeyKind.GROUP_POOL, gid, check_id(rest[2], "robot id"))
-        raise ProtocolError(f"key {key!r} is not a flexmlfd key")
+        """Take a concrete key of this session apart; ProtocolError if it is not one of ours.
+
+        Keys repeat (every message of a stream has the same one), so parsed keys are kept in
+        a bounded cache; a key that is refused is not cached and is refused every time."""
+        return _parse(self.session, key)
+
+
+@functools.lru_cache(maxsize=4096)
+def _parse(session: str, key: str) -> ParsedKey:
+    prefix = f"{ROOT}/{session}/"
+    if not key.startswith(prefix):
+        raise ProtocolError(f"key {key!r} is not under {prefix!r}")
+    chunks = tuple(key[len(prefix) :].split("/"))
+    head, rest = chunks[0], chunks[1:]
+    if head == "robot" and rest:
+        rid, tail = check_id(rest[0], "robot id"), rest[1:]
+        if tail in _ROBOT_SUFFIXES:
+            return ParsedKey(_ROBOT_SUFFIXES[tail], rid)
+        if len(tail) == 2 and tail[0] in ("shared", "comm"):
+            return ParsedKey(KeyKind(tail[0]), rid, check_id(tail[1], "name"))
+    elif head == "hub" and rest:
+        hid = check_id(rest[0], "hub id")
+        if len(rest) == 1:
+            return ParsedKey(KeyKind.HUB_TOKEN, hid)
+        if rest[1:] == ("teacher",):
+            return ParsedKey(KeyKind.TEACHER, hid)
+    elif head == "world" and rest in (("clock",), ("snapshot",), ("alive",)):
+        return ParsedKey(KeyKind(f"world/{rest[0]}"))
+    elif head == "group" and len(rest) == 2 and rest[1] == "demos":
+        return ParsedKey(KeyKind.GROUP_DEMOS, check_id(rest[0], "group id"))
+    elif head == "group" and len(rest) == 3 and rest[1] == "pool":
+        gid = check_id(rest[0], "group id")
+        return ParsedKey(KeyKind.GROUP_POOL, gid, check_id(rest[2], "robot id"))
+    raise ProtocolError(f"key {key!r} is not a flexmlfd key")

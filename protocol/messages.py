@@ -1,4 +1,4 @@
-"""Wire messages: frozen dataclasses with an explicit, strictly validated msgpack codec.
+"""Wire messages: frozen msgspec structs with a strictly validated msgpack codec.
 
 A payload is a msgpack map (the *envelope*)::
 
@@ -9,19 +9,30 @@ Decoding checks the version, the type tag, that the body has exactly the declare
 with the declared types, string/list/map sizes and float finiteness. Anything else raises
 :class:`ProtocolError` with a message that says what is wrong. The field tables in
 docs/protocol.md are generated from the same declarations (``schema_table``).
+
+Two paths implement the same rules. The fast path is msgspec's C decoder: the envelope and
+the body are decoded straight into typed structs, the limits and float finiteness are
+``msgspec.Meta`` constraints of the field types below (``Str``, ``Floats``, ...), and only
+free-form ``Json`` maps are checked in Python. Whenever the fast path refuses a payload,
+the general path (plain msgpack and the checks of ``_check``) decodes it again and names
+what is wrong, so error messages do not depend on msgspec; it also decides the rare
+payloads that msgspec refuses and the rules accept (a duplicated map key whose first value
+is bad). The fast path must never accept what the general path refuses: tests compare them.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import sys
 import types
 import typing
 from collections.abc import Callable
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar, TypeVar
+from typing import Annotated, Any, ClassVar, Generic, TypeVar
 
 import msgpack
+import msgspec
+from msgspec import Meta, Raw
 
 from protocol.errors import ProtocolError
 
@@ -34,12 +45,22 @@ MAX_DEPTH = 6
 Json = dict[str, Any]
 """Marker for free-form maps (ground truth, world snapshots): checked for plain types only."""
 
+# Field types of the messages, with their limits as msgspec constraints (typing.get_type_hints
+# strips them: the general checks and the docs see plain str, float, tuple[str, ...], ...).
+Float = Annotated[float, Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
+"""A finite float (the bounds refuse nan and ±inf); an int on the wire is converted."""
+Str = Annotated[str, Meta(max_length=MAX_STR)]
+Strs = Annotated[tuple[Str, ...], Meta(max_length=MAX_ITEMS)]
+Floats = Annotated[tuple[Float, ...], Meta(max_length=MAX_ITEMS)]
+FloatMap = Annotated[dict[Str, Float], Meta(max_length=MAX_ITEMS)]
+IntMap = Annotated[dict[Str, int], Meta(max_length=MAX_ITEMS)]
+
 _REGISTRY: dict[str, type[Message]] = {}
 M = TypeVar("M", bound="Message")
 
 
-class Message:
-    """Base of all message bodies. Subclasses are frozen dataclasses with a ``TYPE`` tag."""
+class Message(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Base of all message bodies. Subclasses are frozen structs with a ``TYPE`` tag."""
 
     TYPE: ClassVar[str] = ""
 
@@ -51,7 +72,7 @@ class Message:
             _REGISTRY[cls.TYPE] = cls
 
     def to_wire(self) -> dict[str, Any]:
-        return {n: _to_wire(getattr(self, n)) for n in _hints(type(self))}
+        return {n: _to_wire(getattr(self, n)) for n in self.__struct_fields__}
 
 
 def _to_wire(value: Any) -> Any:
@@ -150,8 +171,7 @@ def _check(tp: Any, value: Any, where: str) -> Any:
     return _check_scalar(tp, value, where)
 
 
-@dataclass(frozen=True)
-class Envelope:
+class Envelope(msgspec.Struct, frozen=True):
     """A decoded message with its header."""
 
     sender: str
@@ -160,8 +180,8 @@ class Envelope:
     body: Message
 
 
-def encode(body: Message, sender: str, seq: int, time: float) -> bytes:
-    """Encode a message body in its envelope. Raises ProtocolError on an invalid body."""
+def _encode_checked(body: Message, sender: str, seq: int, time: float) -> bytes:
+    """``encode`` by the general path: the body's checks in Python, then plain msgpack."""
     wire = body.to_wire()
     _validate_body(type(body), wire)  # the sender is held to the same contract as receivers
     return msgpack.packb(
@@ -318,12 +338,14 @@ _HINTS: dict[type, dict[str, Any]] = {}
 def _hints(cls: type[Message]) -> dict[str, Any]:
     if cls not in _HINTS:
         all_hints = typing.get_type_hints(cls)
-        _HINTS[cls] = {f.name: all_hints[f.name] for f in fields(cls)}  # type: ignore[arg-type]
+        _HINTS[cls] = {name: all_hints[name] for name in cls.__struct_fields__}
     return _HINTS[cls]
 
 
-def decode(payload: bytes, expect: type[M] | tuple[type[Message], ...] | None = None) -> Envelope:
-    """Decode and validate a payload. ``expect`` restricts the accepted message types."""
+def _decode_checked(
+    payload: bytes, expect: type[M] | tuple[type[Message], ...] | None = None
+) -> Envelope:
+    """``decode`` by the general path: plain msgpack, then the checks of ``_check``."""
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise ProtocolError("payload is not bytes")
     if len(payload) > MAX_PAYLOAD_BYTES:
@@ -360,6 +382,129 @@ def decode(payload: bytes, expect: type[M] | tuple[type[Message], ...] | None = 
     return Envelope(sender=sender, seq=seq, time=time, body=body)
 
 
+# -- the fast path: msgspec ------------------------------------------------------------------
+
+B = TypeVar("B")
+
+
+class _Wire(msgspec.Struct, Generic[B], forbid_unknown_fields=True):
+    """The envelope as msgspec decodes and encodes it (keys in wire order)."""
+
+    v: int
+    t: str
+    src: Str
+    seq: Annotated[int, Meta(ge=0)]
+    time: Float
+    body: B
+
+
+class _Fast:
+    """msgspec decoders of one message type, built once from its declaration.
+
+    ``envelope`` decodes a whole payload of this type in one call; ``body`` a body alone;
+    ``sent`` checks a payload this process encodes (its Json fields are checked in Python,
+    as given, before encoding; an envelope it refuses is left to the general path, which
+    packs it unchecked as it always did). A type with defaults is decoded into a copy of
+    itself whose fields are all required (a missing field is refused on the wire), then
+    converted.
+    """
+
+    __slots__ = ("body", "convert", "envelope", "json", "sent")
+
+    def __init__(self, cls: type[Message]) -> None:
+        hints = typing.get_type_hints(cls, include_extras=True)
+        names = cls.__struct_fields__
+        self.json = tuple((n, f"{cls.TYPE}.{n}") for n in names if _is_json(hints[n]))
+        wire: type = cls
+        self.convert: Callable[[Any], Message] | None = None
+        if cls.__struct_defaults__:
+            wire = _required_copy(cls, [(n, hints[n]) for n in names])
+            self.convert = lambda w: cls(*msgspec.structs.astuple(w))
+        sent = _required_copy(cls, [(n, Raw if _is_json(hints[n]) else hints[n]) for n in names])
+        self.envelope = msgspec.msgpack.Decoder(_Wire[wire])
+        self.body = msgspec.msgpack.Decoder(wire)
+        self.sent = msgspec.msgpack.Decoder(_Wire[sent])
+
+
+def _is_json(tp: Any) -> bool:
+    return tp is Json or tp == dict[str, Any]
+
+
+def _required_copy(cls: type[Message], fields: list[tuple[str, Any]]) -> type:
+    return msgspec.defstruct(f"_{cls.__name__}Wire", fields, forbid_unknown_fields=True)
+
+
+def _enc_hook(value: Any) -> Any:
+    """What plain msgpack packs and msgspec does not: read-only maps, float subclasses."""
+    if isinstance(value, types.MappingProxyType):
+        return dict(value)
+    if isinstance(value, float):
+        return float(value)
+    raise TypeError(f"{type(value).__name__} is not a plain value")
+
+
+_FAST: dict[type, _Fast] = {}  # every registered type, filled at the end of the module
+_ENV_RAW = msgspec.msgpack.Decoder(_Wire[Raw])
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
+_check_json_field = _checker(Json)
+
+
+def encode(body: Message, sender: str, seq: int, time: float) -> bytes:
+    """Encode a message body in its envelope. Raises ProtocolError on an invalid body.
+
+    The sender is held to the same contract as receivers: the payload is decoded again
+    with the receivers' typed decoder (in C), and Json fields are checked as given.
+    So the rules apply to the bytes sent: outside Json fields, a value that msgspec encodes
+    as a valid wire value (a set as an array, a UUID or Decimal as a string) is accepted,
+    where the general path refused it for its Python type.
+    """
+    fast = _FAST.get(type(body))
+    if fast is not None:
+        try:
+            for name, where in fast.json:
+                value = getattr(body, name)
+                if type(value) is not dict:
+                    value = _to_wire(value)
+                _check_json_field(value, where)
+            payload = _ENCODER.encode(_Wire(PROTOCOL_VERSION, body.TYPE, sender, seq, time, body))
+            fast.sent.decode(payload)
+            return payload
+        except Exception:  # the general path names what is wrong (or packs what msgspec cannot)
+            pass
+    return _encode_checked(body, sender, seq, time)
+
+
+def decode(payload: bytes, expect: type[M] | tuple[type[Message], ...] | None = None) -> Envelope:
+    """Decode and validate a payload. ``expect`` restricts the accepted message types."""
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise ProtocolError("payload is not bytes")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        body: Any = None
+        if type(expect) is not tuple and expect is not None:
+            fast = _FAST.get(expect)  # type: ignore[arg-type]
+            if fast is not None:
+                wire = fast.envelope.decode(payload)
+                if wire.t == expect.TYPE:
+                    body = wire.body
+        else:
+            wire = _ENV_RAW.decode(payload)
+            cls = _REGISTRY.get(wire.t)
+            if cls is not None and (expect is None or cls in expect):
+                fast = _FAST[cls]
+                body = fast.body.decode(wire.body)
+        if body is not None and wire.v == PROTOCOL_VERSION:
+            if fast.convert is not None:
+                body = fast.convert(body)
+            for name, where in fast.json:
+                _check_json_field(getattr(body, name), where)
+            return Envelope(wire.src, wire.seq, wire.time, body)
+    except Exception:  # refused: the general path decides and names what is wrong
+        pass
+    return _decode_checked(payload, expect)
+
+
 def message_types() -> dict[str, type[Message]]:
     """Every registered message type by tag (for docs and tests)."""
     return dict(_REGISTRY)
@@ -385,27 +530,24 @@ def _type_name(tp: Any) -> str:
 # -- the messages ----------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
 class Clock(Message):
     """World → all: simulation time (in the envelope), speed factor, episode, and how many
     malformed messages the world has rejected."""
 
     TYPE: ClassVar[str] = "clock"
-    speed: float
+    speed: Float
     episode: int
     rejected: int
 
 
-@dataclass(frozen=True)
 class Observation(Message):
     """World → robot: one raw sensor reading, by sensor name."""
 
     TYPE: ClassVar[str] = "obs"
-    values: dict[str, float]
+    values: FloatMap
     episode: int
 
 
-@dataclass(frozen=True)
 class ActionCommand(Message):
     """Robot → world: start a physical action. ``mode`` is autonomous or demonstrated.
 
@@ -414,13 +556,12 @@ class ActionCommand(Message):
     """
 
     TYPE: ClassVar[str] = "act"
-    action: str
+    action: Str
     decision_id: int
-    mode: str
+    mode: Str
     obs_seq: int
 
 
-@dataclass(frozen=True)
 class ActionDone(Message):
     """World → robot (and teacher): a physical action finished, or was refused (ok False).
 
@@ -429,16 +570,15 @@ class ActionDone(Message):
     """
 
     TYPE: ClassVar[str] = "act_done"
-    action: str
+    action: Str
     decision_id: int
-    mode: str
+    mode: Str
     ok: bool
-    error: str
-    started_at: float
+    error: Str
+    started_at: Float
     truth: Json
 
 
-@dataclass(frozen=True)
 class Status(Message):
     """Robot → all: decision telemetry, published on every decision and as a heartbeat.
 
@@ -448,46 +588,44 @@ class Status(Message):
     """
 
     TYPE: ClassVar[str] = "status"
-    mode: str
-    features: tuple[str, ...]
-    state: tuple[float, ...]
-    proposed: str
-    action: str
+    mode: Str
+    features: Strs
+    state: Floats
+    proposed: Str
+    action: Str
     decision_id: int
     policy_size: int
-    reason: str
-    confidence: float
-    confidence_threshold: float
-    distance: float
-    distance_threshold: float
+    reason: Str
+    confidence: Float
+    confidence_threshold: Float
+    distance: Float
+    distance_threshold: Float
     episode: int
     n_demos: int
     n_corrections: int
     n_requests: int
     clean_episodes: int
     learned: bool
-    sent: dict[str, int]
+    sent: IntMap
     rejected: int
-    autonomy: float = 0.0  # share of the last decisions taken autonomously (offset start)
+    autonomy: Float = 0.0  # share of the last decisions taken autonomously (offset start)
 
 
-@dataclass(frozen=True)
 class Request(Message):
     """Robot → hub: a demonstration request opened (``open``) or closed (withdrawn/answered)."""
 
     TYPE: ClassVar[str] = "request"
     request_id: int
     open: bool
-    reason: str
-    features: tuple[str, ...]
-    state: tuple[float, ...]
-    actions: tuple[str, ...]
-    proposed: str
-    confidence: float
-    opened_at: float
+    reason: Str
+    features: Strs
+    state: Floats
+    actions: Strs
+    proposed: Str
+    confidence: Float
+    opened_at: Float
 
 
-@dataclass(frozen=True)
 class Demonstration(Message):
     """Hub → robot: the right action, for a request (kind "request") or a correction.
 
@@ -495,79 +633,76 @@ class Demonstration(Message):
     """
 
     TYPE: ClassVar[str] = "demo"
-    demo_id: str
-    kind: str
-    action: str
+    demo_id: Str
+    kind: Str
+    action: Str
     request_id: int
     decision_id: int
 
 
-@dataclass(frozen=True)
 class DemoAck(Message):
     """Robot → hub: the demonstration is stored durably (``stored``) or refused (why)."""
 
     TYPE: ClassVar[str] = "ack"
-    demo_id: str
-    kind: str
+    demo_id: Str
+    kind: Str
     stored: bool
-    error: str
-    action: str
-    state: tuple[float, ...]
+    error: Str
+    action: Str
+    state: Floats
     n_demos: int
 
 
-@dataclass(frozen=True)
 class PooledDemo(Message):
     """Robot → its learning group: a demonstration it stored, for every member to learn
     from (common policy). Also the reply, one per demonstration, to a pool query."""
 
     TYPE: ClassVar[str] = "pooled"
-    demo_id: str
-    origin: str
-    kind: str
-    action: str
-    features: tuple[str, ...]
-    state: tuple[float, ...]
+    demo_id: Str
+    origin: Str
+    kind: Str
+    action: Str
+    features: Strs
+    state: Floats
 
 
-@dataclass(frozen=True)
 class SharedUpdate(Message):
     """Robot → teammates: a shared-state feature (F_s) changed to ``value``."""
 
     TYPE: ClassVar[str] = "shared"
-    feature: str
-    value: float
+    feature: Str
+    value: Float
 
 
-@dataclass(frozen=True)
 class CommMessage(Message):
     """Robot → teammates: a communication action and the feature values it sends."""
 
     TYPE: ClassVar[str] = "comm"
-    action: str
-    values: dict[str, float]
+    action: Str
+    values: FloatMap
 
 
-@dataclass(frozen=True)
 class WorldSnapshot(Message):
     """World → viewer/teacher: geometry for drawing and per-robot ground truth."""
 
     TYPE: ClassVar[str] = "snapshot"
-    world: str
+    world: Str
     episode: int
     data: Json
     truth: Json
 
 
-@dataclass(frozen=True)
 class TeacherStatus(Message):
     """Hub → all: the teacher's queue and load, for frontends and the viewer."""
 
     TYPE: ClassVar[str] = "teacher"
-    teacher: str
-    serving: str
-    queue: tuple[str, ...]
-    busy_share: float
+    teacher: Str
+    serving: Str
+    queue: Strs
+    busy_share: Float
     demos: int
     corrections: int
-    phase: str
+    phase: Str
+
+
+_FAST.update((cls, _Fast(cls)) for cls in _REGISTRY.values())

@@ -242,3 +242,165 @@ def test_json_fast_check_refuses_too_deep_nesting():
         deep = {"d": deep}
     with pytest.raises(ProtocolError, match="nested deeper"):
         _checker(Json)(deep, "truth")
+
+
+# -- the msgspec fast path against the general rules -------------------------------------------
+
+
+def test_fast_path_takes_valid_messages_and_packs_the_same_bytes(monkeypatch):
+    """Valid messages never fall back to the general path, and both encode identically."""
+    from protocol import messages
+
+    for msg in EXAMPLES:
+        assert encode(msg, "A", 42, 1.5) == messages._encode_checked(msg, "A", 42, 1.5)
+
+    def refuse(*_a, **_k):
+        raise AssertionError("the general path was used for a valid message")
+
+    monkeypatch.setattr(messages, "_decode_checked", refuse)
+    monkeypatch.setattr(messages, "_encode_checked", refuse)
+    for msg in EXAMPLES:
+        payload = encode(msg, "A", 42, 1.5)
+        for expect in (None, type(msg), (Clock, type(msg))):
+            env = decode(payload, expect)
+            assert env.body == msg and type(env.body) is type(msg)
+
+
+def test_status_autonomy_is_required_on_the_wire():
+    """Status.autonomy has a default in Python, not on the wire."""
+    status = next(m for m in EXAMPLES if isinstance(m, Status))
+    with pytest.raises(ProtocolError, match="missing field"):
+        decode(_bad_body_without(status, "autonomy"), Status)
+
+
+def _bad_body_without(msg, name):
+    wire = msgpack.unpackb(encode(msg, "A", 1, 0.0))
+    del wire["body"][name]
+    return msgpack.packb(wire)
+
+
+_ANY_WIRE = st.recursive(
+    st.one_of(
+        st.none(),
+        st.booleans(),
+        st.integers(-(2**63), 2**64 - 1),
+        st.floats(),
+        st.text(max_size=4),
+        st.sampled_from(["x" * 256, "x" * 257, "é" * 256, "é" * 257, "x" * 4097]),
+        st.binary(max_size=3),
+        st.builds(msgpack.ExtType, st.integers(0, 127), st.binary(max_size=2)),
+    ),
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=3),
+        st.dictionaries(st.one_of(st.text(max_size=3), st.integers(0, 3)), inner, max_size=3),
+    ),
+    max_leaves=8,
+)
+
+
+def _valid_wire(type_name):
+    simple = {
+        "int": st.one_of(st.integers(-(2**63), 2**64 - 1), st.just(0)),
+        "float": st.one_of(
+            st.floats(allow_nan=False, allow_infinity=False), st.integers(-(2**63), 2**64 - 1)
+        ),
+        "bool": st.booleans(),
+        "str": st.one_of(st.text(max_size=6), st.sampled_from(["x" * 256, "é" * 256])),
+        "map<str, any>": st.dictionaries(st.text(max_size=3), _ANY_WIRE, max_size=3),
+    }
+    if type_name in simple:
+        return simple[type_name]
+    if type_name.startswith("array<"):
+        return st.lists(_valid_wire(type_name[6:-1]), max_size=3)
+    return st.dictionaries(_valid_wire("str"), _valid_wire(type_name[9:-1]), max_size=3)
+
+
+@st.composite
+def _payload_and_expect(draw):
+    from protocol.messages import schema_table
+
+    types_ = sorted(message_types().values(), key=lambda c: c.TYPE)
+    cls = draw(st.sampled_from(types_))
+    body = {n: draw(_valid_wire(t)) for n, t in schema_table(cls)}
+    env = {
+        "v": PROTOCOL_VERSION,
+        "t": cls.TYPE,
+        "src": draw(_valid_wire("str")),
+        "seq": draw(st.integers(0, 2**64 - 1)),
+        "time": draw(_valid_wire("float")),
+        "body": body,
+    }
+    for _ in range(draw(st.integers(0, 2))):  # spoil a field of the body or the envelope
+        target = draw(st.sampled_from([body, env]))
+        name = draw(st.sampled_from([*sorted(target), "x_extra"]))
+        if draw(st.booleans()) and name in target:
+            del target[name]
+        else:
+            target[name] = draw(st.one_of(_ANY_WIRE, st.sampled_from([1, True, 1.0, "obs"])))
+    payload = msgpack.packb(env, use_bin_type=True)
+    if draw(st.integers(0, 9)) == 0:
+        payload = payload[: draw(st.integers(0, len(payload)))]
+    other = draw(st.sampled_from(types_))
+    expect = draw(st.sampled_from([None, cls, other, (cls, other), (other,)]))
+    return payload, expect
+
+
+def _decoded(decoder, payload, expect):
+    try:
+        env = decoder(payload, expect)
+    except ProtocolError as exc:
+        return ("error", str(exc))
+    return ("ok", env.sender, env.seq, env.time, type(env.body), env.body.to_wire())
+
+
+@given(_payload_and_expect())
+def test_fast_decode_agrees_with_the_general_rules(case):
+    """msgspec's typed decode accepts, refuses and reports exactly as the general path."""
+    from protocol.messages import _decode_checked
+
+    payload, expect = case
+    assert _decoded(decode, payload, expect) == _decoded(_decode_checked, payload, expect)
+
+
+@given(st.sampled_from(EXAMPLES), st.data())
+def test_fast_encode_agrees_with_the_general_rules(msg, data):
+    """A body with a bad field is refused by encode exactly as by the general path."""
+    import types as pytypes
+
+    import msgspec
+
+    from protocol.messages import _encode_checked
+
+    name = data.draw(st.sampled_from(msg.__struct_fields__))
+    value = data.draw(
+        st.one_of(
+            _ANY_WIRE,
+            st.tuples(st.floats(), st.text(max_size=3)),
+            st.dictionaries(st.text(max_size=3), st.floats()).map(pytypes.MappingProxyType),
+        )
+    )
+    bad = msgspec.structs.replace(msg, **{name: value})
+
+    def outcome(f):
+        try:
+            return ("ok", f(bad, "A", 1, 0.5))
+        except ProtocolError as exc:
+            return ("error", str(exc))
+        except (TypeError, ValueError, OverflowError) as exc:  # as plain msgpack raises
+            return ("packing", type(exc).__name__)
+
+    assert outcome(encode) == outcome(_encode_checked)
+
+
+def test_parsed_keys_are_cached_and_refused_keys_refused_every_time():
+    from protocol.keys import _parse
+
+    key = KEYS.request("cache-A")
+    assert KEYS.parse(key) is KEYS.parse(key) == ParsedKey(KeyKind.REQUEST, "cache-A")
+    assert _parse.cache_info().maxsize is not None  # bounded
+    for _ in range(2):
+        with pytest.raises(ProtocolError, match="not a flexmlfd key"):
+            KEYS.parse("flexmlfd/s1/robot/A/nope")
+    assert Keys("s2").parse("flexmlfd/s2/robot/A/obs").owner == "A"
+    with pytest.raises(ProtocolError, match="not under"):
+        Keys("s2").parse(key)
