@@ -11,6 +11,7 @@ from protocol.errors import ConfigError
 from protocol.keys import check_id
 
 MODES = ("peer", "client", "router")
+CLIENT_CONNECT_TIMEOUT_MS = 30_000
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,10 @@ class SessionConfig:
             else zenoh.Config()
         )
         conf.insert_json5("mode", json.dumps(self.mode))
+        if self.mode == "client" and not self.zenoh_config_file:
+            # zenoh's clients fail at once when the router is not up yet; wait for it, so
+            # processes may start in any order (a file's own setting is left alone)
+            conf.insert_json5("connect/timeout_ms", json.dumps(CLIENT_CONNECT_TIMEOUT_MS))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         if self.listen:
@@ -82,7 +87,12 @@ def add_session_arguments(parser: argparse.ArgumentParser, with_session: bool = 
     g = parser.add_argument_group("network")
     if with_session:
         g.add_argument("--session", default=None, help="flexmlfd session name (key namespace)")
-    g.add_argument("--mode", default=None, choices=MODES, help="zenoh mode (default peer)")
+    g.add_argument(
+        "--mode",
+        default=None,
+        choices=MODES,
+        help="zenoh mode (default: the scenario's, client with a router; peer with --listen)",
+    )
     g.add_argument(
         "--connect",
         action="append",
@@ -109,9 +119,12 @@ def add_session_arguments(parser: argparse.ArgumentParser, with_session: bool = 
 def session_from_args(args: argparse.Namespace, base: SessionConfig | None = None) -> SessionConfig:
     """Merge command-line flags over a base config (e.g. the scenario's network section)."""
     base = base or SessionConfig()
+    mode = args.mode or base.mode
+    if args.listen and not args.mode and mode == "client":
+        mode = "peer"  # a process told to listen is reached directly: clients cannot listen
     return SessionConfig(
         session=getattr(args, "session", None) or base.session,
-        mode=args.mode or base.mode,
+        mode=mode,
         connect=tuple(args.connect) or base.connect,
         listen=tuple(args.listen) or base.listen,
         multicast=base.multicast and not args.no_multicast,

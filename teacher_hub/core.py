@@ -36,6 +36,7 @@ from teacher_hub.selection import PendingRequest, Selection
 log = logging.getLogger(__name__)
 
 TEACHER_STATUS_MIN_GAP = 0.05  # wall seconds between teacher statuses caused by queue changes
+UNJUDGED_KEPT = 16  # autonomous actions done, awaiting the status of their decision
 
 
 class Teacher(Protocol):
@@ -77,6 +78,9 @@ class RobotView:
     eval_requests: int = 0
     waiting_time: float = 0.0  # sim seconds spent with a request open (idle, waiting)
     decision_states: OrderedDict[int, dict[str, float]] = field(default_factory=OrderedDict)
+    # autonomous actions reported done before the status naming their decision arrived
+    # (world and robot are two publishers: no order between them); judged on its arrival
+    unjudged: OrderedDict[int, ActionDone] = field(default_factory=OrderedDict)
     sent_at_eval: dict[str, int] = field(default_factory=dict)  # Status.sent as eval began
     sent_after_eval: dict[str, int] = field(default_factory=dict)
     request: Request | None = None  # the open request as the robot sent it (reason, state)
@@ -319,6 +323,9 @@ class HubCore:
         view.remember_decision(status)
         if new_decision and status.mode == "autonomous" and status.action:
             view.note_autonomous(status.decision_id, status.action, self.now)
+        early = view.unjudged.pop(status.decision_id, None) if new_decision else None
+        if early is not None:
+            self._judge(view, early.decision_id, early.action, early.truth, view.state_dict())
         if (
             new_decision
             and status.mode == "autonomous"
@@ -368,7 +375,13 @@ class HubCore:
     def _on_action_done(self, view: RobotView, done: ActionDone) -> None:
         if done.mode != "autonomous" or not done.ok or not done.truth:
             return
-        state = view.decision_states.get(done.decision_id) or view.state_dict()
+        state = view.decision_states.get(done.decision_id)
+        if state is None:  # judged on the decision's own state, never on the one before
+            view.unjudged[done.decision_id] = done
+            while len(view.unjudged) > UNJUDGED_KEPT:
+                lost = view.unjudged.popitem(last=False)[0]
+                log.warning("robot %s: no status for decision %d; not judged", view.robot_id, lost)
+            return
         self._judge(view, done.decision_id, done.action, done.truth, state)
 
     def _judge(

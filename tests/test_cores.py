@@ -237,3 +237,39 @@ def test_task1_learned_in_memory_with_the_scripted_teacher(tmp_path):
         assert 0 < summary["teacher"]["busy_share"] < 1
     finally:
         s.close()
+
+
+def test_hub_judges_an_action_on_its_own_decision_state_even_if_done_arrives_first(tmp_path):
+    """World and robot are two publishers: the world's act/done for decision 2 may reach the
+    hub before the robot's status for it. The action is judged on decision 2's state."""
+    from protocol.messages import ActionDone, Status
+
+    s = memory_session(tmp_path, with_hub=False)
+    try:
+        hub = build_hub(HubConfig(s.scenario, s.world.cfg.network), MemoryTransport(s.bus))
+        rows: list[dict] = []
+        hub.telemetry = rows.append
+        keys, features = Keys(s.scenario.session), s.scenario.state_names("A")
+
+        def status(decision_id: int, state: tuple[float, ...], action: str) -> bytes:
+            body = Status(
+                "autonomous", features, state, action, action, decision_id, 5, "confident",
+                0.9, 0.5, 0.1, 1.0, 1, 5, 0, 1, 0, False, {}, 0,
+            )  # fmt: skip
+            return encode(body, "A", decision_id, 1.0)
+
+        def done(decision_id: int, action: str) -> bytes:
+            truth = {"head": "red", "station": 0}
+            body = ActionDone(action, decision_id, "autonomous", True, "", 1.0, truth)
+            return encode(body, "world", decision_id, 2.0)
+
+        red, blue = (255.0, 0.0, 0.0), (0.0, 0.0, 255.0)
+        hub.handle(keys.status("A"), status(1, blue, "SortRight"))
+        hub.handle(keys.act_done("A"), done(2, "SortLeft"))  # before decision 2's status
+        assert not [r for r in rows if r["kind"] == "judged"], "not judged on decision 1's state"
+        hub.handle(keys.status("A"), status(2, red, "SortLeft"))
+        (judged,) = [r for r in rows if r["kind"] == "judged"]
+        assert judged["decision_id"] == 2
+        assert judged["state"] == dict(zip(features, red, strict=True))
+    finally:
+        s.close()
