@@ -18,11 +18,8 @@ def _stored_kinds(db) -> dict[str, int]:
         return dict(con.execute("SELECT kind, COUNT(*) FROM demos GROUP BY kind").fetchall())
 
 
-# Common policy (beacon3-common) learns too, but needed up to ~3600 simulated seconds
-# here (pooled data keeps the confidence thresholds high: many low-confidence requests
-# while 98.7% of its decisions are right): too long and too variable for CI yet. Its
-# pooling and the late joiner's fetch are tested in tests/test_fleet.py.
-@pytest.mark.parametrize("mode", ["beacon3", "beacon3-offset"])
+# The late joiner's fetch of the pool is tested in tests/test_fleet.py.
+@pytest.mark.parametrize("mode", ["beacon3", "beacon3-offset", "beacon3-common"])
 def test_three_robots_learn_beacon_homing(tmp_path, session_name, processes, mode):
     data = tmp_path / "run"
     up = processes.up(
@@ -44,7 +41,14 @@ def test_three_robots_learn_beacon_homing(tmp_path, session_name, processes, mod
     assert outcomes.get("success", 0) >= 2, outcomes  # success: all at beacons, <= m each
     assert outcomes.get("success", 0) >= 2 * outcomes.get("timeout", 0), outcomes
     kinds = {rid: _stored_kinds(data / f"robot-{rid}.sqlite") for rid in summary["robots"]}
-    assert all("pooled" not in k for k in kinds.values()), kinds  # each its own policy
+    if mode == "beacon3-common":  # one policy: each learns from every robot's demonstrations
+        own = {rid: k.get("request", 0) + k.get("correction", 0) for rid, k in kinds.items()}
+        for rid, k in kinds.items():
+            others = sum(n for r, n in own.items() if r != rid)
+            # every teammate's own demonstration reached it (a last one may be in flight)
+            assert others - 2 <= k.get("pooled", 0) <= others, kinds
+    else:
+        assert all("pooled" not in k for k in kinds.values()), kinds  # each its own policy
     if mode == "beacon3-offset":  # robots started one after another
         log = (data / "logs" / "robot-r03.log").read_text()
         assert "starts: robots" in log

@@ -157,3 +157,31 @@ def test_task2_representations_learn_over_real_processes(
     kind = "shared" if scenario == "task2-shared" else "comm"
     for rid, r in summary["robots"].items():
         assert r["messages_sent"].get(kind, 0) > 0, f"{rid} sent no {kind} message"
+
+
+# Task 3 learns the ordering of colours; its evaluation covers whole sorting episodes.
+TASK3_ACCURACY_BAR = 0.90
+TASK3_SCENARIOS = ["task3-shared"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", TASK3_SCENARIOS)
+def test_task3_representations_learn_over_real_processes(
+    tmp_path, session_name, processes, scenario
+):
+    """Task 3 (sort red, then blue, then yellow): both robots learn it (short form), and the
+    colour moved on by IncSortColor only, as the learned policies chose."""
+    data = tmp_path / "run"
+    up = processes.up(
+        "up",
+        f"deploy/scenarios/{scenario}.toml",
+        session=session_name,
+        data_dir=data,
+        port=free_port(),
+        timeout=900,
+    )
+    assert up.wait(timeout=920) == 0, processes.log("up")
+    summary = json.loads((data / "summary.json").read_text())
+    _assert_learned(summary, TASK3_ACCURACY_BAR)
+    for rid, r in summary["robots"].items():
+        assert r["messages_sent"].get("comm", 0) > 0, f"{rid} never sent IncSortColor"
