@@ -285,40 +285,28 @@ def _plain_json(value: Any, depth: int) -> bool:
         return False
     tv = type(value)
     if tv is dict:
-        if len(value) > MAX_ITEMS:
+        if len(value) > MAX_ITEMS or not all(type(k) is str for k in value):
             return False
-        for k, v in value.items():
-            if type(k) is not str:
-                return False
-            tk = type(v)
-            if tk in _JSON_LEAVES:
-                continue
-            if tk is float:
-                if v - v != 0.0:  # inf or nan
-                    return False
-            elif tk is str:
-                if len(v) > MAX_STR * 16:
-                    return False
-            elif not _plain_json(v, depth + 1):
-                return False
-        return True
+        return _plain_values(value.values(), depth)
     if tv is list:
-        if len(value) > MAX_ITEMS:
-            return False
-        for v in value:
-            tk = type(v)
-            if tk in _JSON_LEAVES:
-                continue
-            if tk is float:
-                if v - v != 0.0:
-                    return False
-            elif tk is str:
-                if len(v) > MAX_STR * 16:
-                    return False
-            elif not _plain_json(v, depth + 1):
-                return False
-        return True
+        return len(value) <= MAX_ITEMS and _plain_values(value, depth)
     return False  # tuples, subclasses, anything else: the general path decides
+
+
+def _plain_values(values: Any, depth: int) -> bool:
+    for v in values:
+        tv = type(v)
+        if tv in _JSON_LEAVES:
+            continue
+        if tv is float:
+            if v - v != 0.0:  # inf or nan
+                return False
+        elif tv is str:
+            if len(v) > MAX_STR * 16:
+                return False
+        elif not _plain_json(v, depth + 1):
+            return False
+    return True
 
 
 _FIELD_CHECKS: dict[type, tuple[tuple[str, Callable[[Any, str], Any], str], ...]] = {}

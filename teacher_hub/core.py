@@ -36,6 +36,7 @@ from teacher_hub.selection import PendingRequest, Selection
 log = logging.getLogger(__name__)
 
 TEACHER_STATUS_MIN_GAP = 0.05  # wall seconds between teacher statuses caused by queue changes
+OUTCOME_WAIT = 5.0  # sim seconds to wait for the world's verdict on the last episode
 UNJUDGED_KEPT = 16  # autonomous actions done, awaiting the status of their decision
 
 
@@ -167,6 +168,7 @@ class HubCore:
         self.all_learned_at: float | None = None
         self._learned_episode = 0
         self._eval_until_episode = 0
+        self._evaluated_at: float | None = None  # sim time the last evaluation episode ended
         self._next_teacher_status = 0.0
         self._teacher_status_stale = False
         self._teacher_status_wall = -math.inf
@@ -274,10 +276,11 @@ class HubCore:
                 for v in self.robots.values():
                     v.sent_at_eval = dict(v.status.sent) if v.status else {}
             if self.phase == Phase.EVALUATING and self.episode > self._eval_until_episode:
-                self.phase = Phase.DONE
+                self._evaluated_at = self.now
                 for v in self.robots.values():
                     v.sent_after_eval = dict(v.status.sent) if v.status else {}
-                log.info("evaluation done at t=%.1f", self.now)
+        if self._evaluated_at is not None and self.phase == Phase.EVALUATING:
+            self._maybe_done()
         if self.teacher is not None and self.phase != Phase.DONE:
             self.teacher.tick(self)
         if self.now >= self._next_teacher_status or (
@@ -585,6 +588,18 @@ class HubCore:
         for record in recent:
             if isinstance(record, dict) and isinstance(record.get("episode"), int):
                 self.episode_outcomes[record["episode"]] = str(record.get("outcome", ""))
+        if self._evaluated_at is not None and self.phase == Phase.EVALUATING:
+            self._maybe_done()
+
+    def _maybe_done(self) -> None:
+        """The last evaluation episode has ended; a world that judges episodes reports its
+        outcome in a snapshot that may come after the clock: wait for it, briefly."""
+        last = self._eval_until_episode
+        judged = not self.episode_outcomes or last in self.episode_outcomes
+        assert self._evaluated_at is not None
+        if judged or self.now - self._evaluated_at >= OUTCOME_WAIT:
+            self.phase = Phase.DONE
+            log.info("evaluation done at t=%.1f", self.now)
 
     def _eval_outcomes(self) -> dict[str, int]:
         """How the evaluation episodes ended, for worlds that say (else empty)."""

@@ -38,6 +38,7 @@ def test_three_robots_learn_beacon_homing(tmp_path, session_name, processes, mod
         assert r["learned"], f"robot {rid} did not learn: {r}"
         assert r["demonstrations"] == r["robot_reported_demos"]
     outcomes = summary["eval_outcomes"]
+    assert sum(outcomes.values()) == 3, outcomes  # the world's verdict on every eval episode
     assert outcomes.get("success", 0) >= 2, outcomes  # success: all at beacons, <= m each
     assert outcomes.get("success", 0) >= 2 * outcomes.get("timeout", 0), outcomes
     kinds = {rid: _stored_kinds(data / f"robot-{rid}.sqlite") for rid in summary["robots"]}

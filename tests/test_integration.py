@@ -135,42 +135,27 @@ def test_bad_scenario_field_fails_with_its_name(tmp_path):
     assert "teacher.selection" in res.stderr and "psychic" in res.stderr
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("scenario", ["task2-shared", "task2-comm"])
-def test_task2_representations_learn_over_real_processes(
-    tmp_path, session_name, processes, scenario
-):
-    """Shared state and active communication: both robots learn Task 2 (short form)."""
-    port = free_port()
-    data = tmp_path / "run"
-    up = processes.up(
-        "up",
-        f"deploy/scenarios/{scenario}.toml",
-        session=session_name,
-        data_dir=data,
-        port=port,
-        timeout=600,
-    )
-    assert up.wait(timeout=620) == 0, processes.log("up")
-    summary = json.loads((data / "summary.json").read_text())
-    _assert_learned(summary, TASK2_ACCURACY_BAR)
-    kind = "shared" if scenario == "task2-shared" else "comm"
-    for rid, r in summary["robots"].items():
-        assert r["messages_sent"].get(kind, 0) > 0, f"{rid} sent no {kind} message"
-
-
-# Task 3 learns the ordering of colours; its evaluation covers whole sorting episodes.
+# Task 3 (sort red, then blue, then yellow) is judged over whole sorting episodes.
 TASK3_ACCURACY_BAR = 0.90
+# Active communication and combined do not learn to completion yet (docs/results.md).
 TASK3_SCENARIOS = ["task3-shared"]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scenario", TASK3_SCENARIOS)
-def test_task3_representations_learn_over_real_processes(
-    tmp_path, session_name, processes, scenario
+@pytest.mark.parametrize(
+    ("scenario", "accuracy_bar", "kind"),
+    [
+        ("task2-shared", TASK2_ACCURACY_BAR, "shared"),
+        ("task2-comm", TASK2_ACCURACY_BAR, "comm"),
+        # IncSortColor is a communication action in every Task 3 representation
+        *[(name, TASK3_ACCURACY_BAR, "comm") for name in TASK3_SCENARIOS],
+    ],
+)
+def test_collaboration_tasks_learn_over_real_processes(
+    tmp_path, session_name, processes, scenario, accuracy_bar, kind
 ):
-    """Task 3 (sort red, then blue, then yellow): both robots learn it (short form), and the
-    colour moved on by IncSortColor only, as the learned policies chose."""
+    """Tasks 2 and 3: both robots learn (short form), then act right on fresh episodes,
+    and the robots coordinated by the representation's messages."""
     data = tmp_path / "run"
     up = processes.up(
         "up",
@@ -182,6 +167,6 @@ def test_task3_representations_learn_over_real_processes(
     )
     assert up.wait(timeout=920) == 0, processes.log("up")
     summary = json.loads((data / "summary.json").read_text())
-    _assert_learned(summary, TASK3_ACCURACY_BAR)
+    _assert_learned(summary, accuracy_bar)
     for rid, r in summary["robots"].items():
-        assert r["messages_sent"].get("comm", 0) > 0, f"{rid} never sent IncSortColor"
+        assert r["messages_sent"].get(kind, 0) > 0, f"{rid} sent no {kind} message"
