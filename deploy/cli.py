@@ -209,6 +209,13 @@ def _name_list(text: str) -> tuple[str, ...]:
     return tuple(x for x in text.split(",") if x)
 
 
+def _mode_file(text: str) -> tuple[str, str]:
+    mode, sep, path = text.partition("=")
+    if not sep or not mode or not path:
+        raise argparse.ArgumentTypeError(f"expected MODE=FILE, got {text!r}")
+    return mode, path
+
+
 def cmd_scale(args: argparse.Namespace) -> int:
     from deploy.scaling import ScaleConfig, run
 
@@ -225,6 +232,7 @@ def cmd_scale(args: argparse.Namespace) -> int:
         out_dir=args.out,
         trial_timeout=args.trial_timeout,
         max_sim_time=args.max_sim_time,
+        mode_scenarios=tuple(args.mode_scenario),
     )
     report = run(cfg, stop_on_signals(), command="flexmlfd " + " ".join(sys.argv[1:]))
     print((Path(cfg.out_dir) / "results.md").read_text())
@@ -399,6 +407,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1, help="first seed (trial k uses seed + k)")
     p.add_argument("--out", default="results/scale", help="output directory")
     p.add_argument("--trial-timeout", type=float, default=1800.0, help="wall seconds per trial")
+    p.add_argument(
+        "--mode-scenario",
+        type=_mode_file,
+        action="append",
+        default=[],
+        metavar="MODE=FILE",
+        help="start that mode's cells from FILE, e.g. common=deploy/scenarios/beacon3-common.toml",
+    )
     p.add_argument(
         "--max-sim-time", type=float, default=0.0, help="stop every trial there (a fixed budget)"
     )

@@ -58,11 +58,19 @@ class ScaleConfig:
     out_dir: str = "results/scale"
     trial_timeout: float = 1800.0
     max_sim_time: float = 0.0  # > 0: every trial stops there (a fixed teaching budget)
+    # (mode, scenario file): that mode's cells start from this file instead of ``scenario``
+    # (e.g. the common policy's own learner and stop settings, beacon3-common.toml)
+    mode_scenarios: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self) -> None:
-        base = _load(self.scenario)
-        if len(base.get("robots", [])) != 1:
-            raise ConfigError("scenario", "needs exactly one [[robots]] entry (the template)")
+        for mode, _ in self.mode_scenarios:
+            if mode not in MODES:
+                raise ConfigError("mode_scenarios", f"unknown mode {mode!r}; known: {MODES}")
+        for mode in self.modes:
+            if len(self.base(mode).get("robots", [])) != 1:
+                raise ConfigError(
+                    "scenario", f"{self.scenario_of(mode)} needs exactly one [[robots]] entry"
+                )
         if not self.robots or any(n < 1 for n in self.robots):
             raise ConfigError("robots", f"must be numbers >= 1, got {self.robots}")
         for mode in self.modes:
@@ -75,7 +83,13 @@ class ScaleConfig:
             raise ConfigError("trials", f"must be >= 1, got {self.trials}")
         for n in set(self.robots) | {self.selection_robots}:
             for mode in self.modes:  # every variant must be a valid scenario
-                scenario_from_dict(variant(base, n, mode, ""))
+                scenario_from_dict(variant(self.base(mode), n, mode, ""))
+
+    def scenario_of(self, mode: str) -> str:
+        return dict(self.mode_scenarios).get(mode, self.scenario)
+
+    def base(self, mode: str) -> dict[str, Any]:
+        return _load(self.scenario_of(mode))
 
 
 def _load(path: str) -> dict[str, Any]:
@@ -250,8 +264,7 @@ def run(cfg: ScaleConfig, stop: threading.Event | None = None, command: str = ""
     stop = stop or threading.Event()
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    base = _load(cfg.scenario)
-    default_selection = base.get("teacher", {}).get("selection", "random")
+    default_selection = cfg.base("synchronous").get("teacher", {}).get("selection", "random")
     cells = [(n, mode, default_selection) for n in cfg.robots for mode in cfg.modes]
     cells += [
         (cfg.selection_robots, "synchronous", s) for s in cfg.selections if s != default_selection
@@ -274,7 +287,7 @@ def run(cfg: ScaleConfig, stop: threading.Event | None = None, command: str = ""
                 where = cell / f"seed-{seed}"  # the run's data directory, which up clears
                 cell.mkdir(parents=True, exist_ok=True)
                 path = cell / f"scenario-seed-{seed}.toml"
-                scenario = variant(base, n, mode, selection, cfg.max_sim_time)
+                scenario = variant(cfg.base(mode), n, mode, selection, cfg.max_sim_time)
                 path.write_text(tomli_w.dumps(scenario))
                 trial = run_trial(str(path), seed, where, exp)
                 trial["metrics"] = trial_metrics(trial)
@@ -302,6 +315,7 @@ def _report(cfg: ScaleConfig, command: str, results: list[dict[str, Any]]) -> di
             "speed": cfg.speed,
             "first_seed": cfg.first_seed,
             "max_sim_time": cfg.max_sim_time,
+            "mode_scenarios": dict(cfg.mode_scenarios),
         },
         "command": command,
         "rows": results,

@@ -367,12 +367,15 @@ class RobotAgent:
             return
         if not done.ok:
             log.warning("robot %s: world refused %s: %s", self.rid, done.action, done.error)
+        decided_on = self.acting.obs_seq
         self.acting = None
         self._acting_done_at = time  # decide on an observation taken after the action
         self.mode = Mode.AUTONOMOUS
         # The world's observation at the action's end may arrive before its act/done
         # (two publishers, no order between them): decide on it now, not one period late.
-        if self.state is not None and self.state_time >= time and self._policy_ready():
+        # Never on the observation the action was chosen on (a refusal at once would loop).
+        fresh = self.state_seq > decided_on and self.state_time >= time
+        if self.state is not None and fresh and self._policy_ready():
             self._decide()
             self._maybe_heartbeat()
 

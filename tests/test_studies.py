@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tomllib
 
 import pytest
 
@@ -30,13 +31,17 @@ def test_scale_runs_each_cell_and_reports_load_time_and_memory(tmp_path):
     done = flexmlfd(
         "scale",
         "deploy/scenarios/beacon3.toml",
-        *("--robots", "1,2", "--modes", "synchronous", "--trials", "1"),
+        *("--robots", "1,2", "--modes", "synchronous,common", "--trials", "1"),
         *("--speed", "10", "--max-sim-time", "40", "--out", str(out)),
+        *("--mode-scenario", "common=deploy/scenarios/beacon3-common.toml"),
         timeout=600,
     )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     report = json.loads((out / "results.json").read_text())
-    rows = {r["n"]: r for r in report["rows"]}
+    common = tomllib.loads((out / "n2-common-random" / "scenario-seed-1.toml").read_text())
+    assert common["robots"][0]["learner"]["C"] == 10.0, "from the common mode's own file"
+    assert common["robots"][0]["group"] == "fleet" and common["robots"][0]["count"] == 2
+    rows = {r["n"]: r for r in report["rows"] if r["mode"] == "synchronous"}
     assert set(rows) == {1, 2}
     for n, row in rows.items():
         (trial,) = row["runs"]
@@ -56,7 +61,7 @@ def test_scale_runs_each_cell_and_reports_load_time_and_memory(tmp_path):
     )
     table = (out / "results.md").read_text()
     assert "peak memory, all processes (MB)" in table
-    assert table.count("| synchronous |") == 2
+    assert table.count("| synchronous |") == 2 and table.count("| common |") == 2
     assert (out / "scale.png").stat().st_size > 10_000
 
 
