@@ -273,3 +273,44 @@ def test_hub_judges_an_action_on_its_own_decision_state_even_if_done_arrives_fir
         assert judged["state"] == dict(zip(features, red, strict=True))
     finally:
         s.close()
+
+
+def test_robot_decides_at_act_done_on_a_newer_observation_only(lone):
+    """World and robot messages race: the observation taken as an action ended may arrive
+    before that action's act/done. The robot then decides as act/done arrives, not one
+    observation later; but never twice on the observation it chose the last action on."""
+    from protocol.messages import ActionDone, Observation
+
+    wait_request(lone)
+    agent = lone.robots["A"].agent
+    x = agent.state.copy()
+    rng = np.random.default_rng(0)
+    X = np.vstack([x + rng.normal(0, 2, (8, 3)), x + 120 + rng.normal(0, 2, (8, 3))])
+    agent.learner.fit_now(X, ["Wait"] * 8 + ["SortLeft"] * 8)
+    agent.X, agent.y = list(X), ["Wait"] * 8 + ["SortLeft"] * 8
+    keys, t = Keys(lone.scenario.session), agent.now
+    values = dict(zip(("R", "G", "B"), map(float, x), strict=True))
+
+    def observe(seq: int, at: float) -> None:
+        agent.handle(keys.obs("A"), encode(Observation(values, agent.episode), "world", seq, at))
+
+    def done(at: float) -> None:
+        cmd = agent.acting
+        body = ActionDone(cmd.action, cmd.decision_id, cmd.mode, True, "", at - 0.5, {})
+        agent.handle(keys.act_done("A"), encode(body, "world", 10_000, at))
+
+    seq = agent.state_seq + 1
+    observe(seq, t + 1.0)  # confident now: the request is withdrawn, Wait is executed
+    first = agent.acting
+    assert first is not None and first.mode == "autonomous" and first.obs_seq == seq
+    done(t + 1.0)  # ended at once (as a refusal would): no second decision on that reading
+    assert agent.acting is None
+    observe(seq + 1, t + 1.5)
+    second = agent.acting
+    assert second is not None and second.obs_seq == seq + 1
+    observe(seq + 2, t + 2.0)  # the reading at the action's end overtakes its act/done
+    assert agent.acting is second, "still acting: no decision yet"
+    done(t + 2.0)
+    third = agent.acting
+    assert third is not None and third.decision_id > second.decision_id
+    assert third.obs_seq == seq + 2, "decided on the reading that came first, at once"
