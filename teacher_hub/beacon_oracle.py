@@ -16,11 +16,14 @@ from world_sim.beacon import BEACON_IDS, NOT_AT_BEACON, OUT_OF_VIEW_DISTANCE
 #: the tolerance: the robot then drives instead of turning back and forth (the 0.15 rad
 #: margin covers the angle noise).
 ANGLE_TOLERANCE = 0.45
-#: Within this much of the tolerance either choice is fine: the teacher demonstrates the
-#: rule's, and does not correct a robot that turns early or drives on late (a person
-#: would not: the robot re-decides every action and still gets there; measured, the
-#: learned policies kept driving on at 0.6-0.8 rad, the edge of the camera's view, long
-#: after 100 demonstrations, and no episode was ever clean with a 0.15 rad slack).
+#: Up to this much beyond the tolerance, driving on is fine too: the teacher demonstrates
+#: the turn and does not correct a robot that drives on late (a person would not: the
+#: robot re-decides every action and still gets there; measured, the learned policies
+#: kept driving on at 0.6-0.8 rad, the edge of the camera's view, long after 100
+#: demonstrations, and no episode was ever clean with a 0.15 rad slack). An early turn,
+#: inside the tolerance, is not accepted: a 0.75 rad turn from 0.3 rad puts the beacon at
+#: -0.45 rad, where a turn back would be "early" too, and a policy taught that both are
+#: fine turned Left, Right, Left, ... for whole episodes without ever being corrected.
 ANGLE_SLACK = 0.3
 
 
@@ -40,8 +43,8 @@ def beacon_homing(
        ANGLE_TOLERANCE: Left; below -ANGLE_TOLERANCE: Right; else Forward;
     3. no such beacon in view: Search (turn in place to scan).
 
-    Within ANGLE_SLACK of the tolerance the answer is a pair, the rule's action first:
-    the turn and Forward are both accepted.
+    Up to ANGLE_SLACK beyond the tolerance the answer is a pair, the rule's turn first:
+    driving on is accepted too (never an early turn: see ANGLE_SLACK).
     """
     m = int(truth["m"])
     others = {b: state.get(f"n{b}", 0.0) for b in BEACON_IDS}
@@ -58,7 +61,8 @@ def beacon_homing(
     _, nearest = min(candidates)
     bearing = state[f"a{nearest}"]
     turn = "Left" if bearing > 0 else "Right"
-    rule = turn if abs(bearing) > ANGLE_TOLERANCE else "Forward"
-    if abs(abs(bearing) - ANGLE_TOLERANCE) <= ANGLE_SLACK:
-        return (rule, "Forward" if rule == turn else turn)
-    return rule
+    if abs(bearing) <= ANGLE_TOLERANCE:
+        return "Forward"
+    if abs(bearing) <= ANGLE_TOLERANCE + ANGLE_SLACK:
+        return (turn, "Forward")
+    return turn

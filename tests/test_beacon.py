@@ -466,13 +466,34 @@ def seen(**changes: float) -> dict[str, float]:
         (seen(d1=900.0, a1=0.9, n1=2.0, d3=1500.0, a3=-0.1), "Forward"),  # B1 is full
         (seen(d1=900.0, a1=0.9, n1=2.0), "Search"),
         (seen(mybeacon=1.0, n1=2.0, d3=1500.0, a3=-0.9), "Right"),
-        # near the turn limit both are fine; the rule's choice is demonstrated
+        # just beyond the turn limit driving on is fine too; the turn is demonstrated
         (seen(d1=900.0, a1=0.5), ("Left", "Forward")),
-        (seen(d1=900.0, a1=-0.4), ("Forward", "Right")),
+        (seen(d1=900.0, a1=-0.7), ("Right", "Forward")),
+        (seen(d1=900.0, a1=-0.4), "Forward"),  # an early turn is wrong (see the next test)
     ],
 )
 def test_oracle_rules(state: dict[str, float], action: str | tuple[str, ...]) -> None:
     assert beacon_homing("r0", {"m": 2}, state) == action
+
+
+def test_no_sequence_of_accepted_turns_circles_forever() -> None:
+    """A robot that takes any action the teacher accepts still gets to face its beacon:
+    turning in place by one action's turn from any bearing, with every accepted turn
+    taken, ends in a bearing where the teacher accepts only Forward (no limit cycle,
+    such as Left, Right, Left, ... across the tolerance)."""
+    step = BeaconParams().turn_rate * BeaconParams().action_time
+    for bearing in (i / 100 for i in range(-160, 161)):
+        b, seen_bearings = float(bearing), []
+        while True:
+            answer = beacon_homing("r0", {"m": 1}, seen(d1=900.0, a1=b))
+            accepted = answer if isinstance(answer, tuple) else (answer,)
+            turns = [a for a in accepted if a in ("Left", "Right")]
+            if not turns:
+                break
+            assert all(abs(b - s) > 1e-9 for s in seen_bearings), f"circles from {bearing}"
+            seen_bearings.append(b)
+            b += -step if turns[0] == "Left" else step  # turning Left brings it to the right
+        assert abs(b) <= ANGLE_TOLERANCE + 1e-9 and len(seen_bearings) <= 3
 
 
 @pytest.mark.parametrize(("n", "limit"), [(1, 20.0), (3, 25.0), (7, 40.0)])
