@@ -20,11 +20,16 @@ ANGLE_TOLERANCE = 0.45
 #: the turn and does not correct a robot that drives on late (a person would not: the
 #: robot re-decides every action and still gets there; measured, the learned policies
 #: kept driving on at 0.6-0.8 rad, the edge of the camera's view, long after 100
-#: demonstrations, and no episode was ever clean with a 0.15 rad slack). An early turn,
-#: inside the tolerance, is not accepted: a 0.75 rad turn from 0.3 rad puts the beacon at
-#: -0.45 rad, where a turn back would be "early" too, and a policy taught that both are
-#: fine turned Left, Right, Left, ... for whole episodes without ever being corrected.
+#: demonstrations, and no episode was ever clean with a 0.15 rad slack). Early turns get
+#: much less slack: with 0.3 on both sides, a 0.75 rad turn from 0.43 rad put the beacon
+#: at -0.33 rad, where turning back was accepted too, and a policy turned Left, Right,
+#: Left, ... for whole episodes without a single action judged wrong.
 ANGLE_SLACK = 0.3
+#: An early turn, just inside the tolerance, is accepted only this close to it: a turn
+#: from there (0.38-0.45 rad) lands the beacon at -0.30 to -0.37 rad, inside the
+#: tolerance and outside this band, so no turn back is accepted. The bound is
+#: (2 * ANGLE_TOLERANCE - one turn) / 2 = 0.075 rad for the default 0.75 rad turn.
+EARLY_TURN_SLACK = 0.07
 
 
 def beacon_homing(
@@ -43,8 +48,8 @@ def beacon_homing(
        ANGLE_TOLERANCE: Left; below -ANGLE_TOLERANCE: Right; else Forward;
     3. no such beacon in view: Search (turn in place to scan).
 
-    Up to ANGLE_SLACK beyond the tolerance the answer is a pair, the rule's turn first:
-    driving on is accepted too (never an early turn: see ANGLE_SLACK).
+    Near the tolerance the answer is a pair, the rule's action first: up to ANGLE_SLACK
+    beyond it driving on is accepted too, up to EARLY_TURN_SLACK inside it turning is.
     """
     m = int(truth["m"])
     others = {b: state.get(f"n{b}", 0.0) for b in BEACON_IDS}
@@ -61,8 +66,10 @@ def beacon_homing(
     _, nearest = min(candidates)
     bearing = state[f"a{nearest}"]
     turn = "Left" if bearing > 0 else "Right"
-    if abs(bearing) <= ANGLE_TOLERANCE:
+    if abs(bearing) <= ANGLE_TOLERANCE - EARLY_TURN_SLACK:
         return "Forward"
+    if abs(bearing) <= ANGLE_TOLERANCE:
+        return ("Forward", turn)
     if abs(bearing) <= ANGLE_TOLERANCE + ANGLE_SLACK:
         return (turn, "Forward")
     return turn

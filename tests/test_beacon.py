@@ -23,7 +23,7 @@ from protocol.errors import (
 )
 from protocol.keys import Keys
 from protocol.messages import WorldSnapshot, encode
-from teacher_hub.beacon_oracle import ANGLE_TOLERANCE, beacon_homing
+from teacher_hub.beacon_oracle import ANGLE_TOLERANCE, EARLY_TURN_SLACK, beacon_homing
 from teacher_hub.oracles import acceptable_actions
 from tests.test_viewer import TASK1, read_rrd
 from world_sim.ballsort import CompletedAction
@@ -469,7 +469,8 @@ def seen(**changes: float) -> dict[str, float]:
         # just beyond the turn limit driving on is fine too; the turn is demonstrated
         (seen(d1=900.0, a1=0.5), ("Left", "Forward")),
         (seen(d1=900.0, a1=-0.7), ("Right", "Forward")),
-        (seen(d1=900.0, a1=-0.4), "Forward"),  # an early turn is wrong (see the next test)
+        (seen(d1=900.0, a1=-0.4), ("Forward", "Right")),  # an early turn, just inside
+        (seen(d1=900.0, a1=0.3), "Forward"),  # an earlier turn is wrong (see the next test)
     ],
 )
 def test_oracle_rules(state: dict[str, float], action: str | tuple[str, ...]) -> None:
@@ -494,6 +495,7 @@ def test_no_sequence_of_accepted_turns_circles_forever() -> None:
             seen_bearings.append(b)
             b += -step if turns[0] == "Left" else step  # turning Left brings it to the right
         assert abs(b) <= ANGLE_TOLERANCE + 1e-9 and len(seen_bearings) <= 3
+    assert (2 * ANGLE_TOLERANCE - step) / 2 > EARLY_TURN_SLACK, "the bound in its comment"
 
 
 @pytest.mark.parametrize(("n", "limit"), [(1, 20.0), (3, 25.0), (7, 40.0)])
