@@ -19,6 +19,7 @@ REASON_STYLE = {
     "low_confidence": ("tab:orange", "asked: low confidence"),
     "far_from_data": ("tab:red", "asked: far from data"),
     "no_data": ("tab:gray", "asked: no data"),
+    "nothing_new": ("tab:purple", "asked: a send with nothing new"),
 }
 
 

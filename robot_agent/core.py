@@ -11,7 +11,7 @@ import math
 import threading
 import time as _time
 from collections import OrderedDict, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 import numpy as np
@@ -414,6 +414,15 @@ class RobotAgent:
         assert self.state is not None
         model = self.learner.current
         decision = model.decide(self.state) if model is not None else NO_MODEL
+        if (
+            decision.autonomous
+            and decision.action not in self.physical
+            and self.assembler.nothing_new(decision.action)
+        ):
+            # A send takes no time and leaves this state as it was: acted on, a wrong
+            # one repeats at every reading until the teacher finds time to correct it.
+            # The policy cannot be right here, so the robot asks what to do instead.
+            decision = replace(decision, reason=Reason.NOTHING_NEW)
         state = tuple(self.state.tolist())
         changed = (decision.action, decision.reason, state[self._n_observed :]) != (
             self.last_decision.action,

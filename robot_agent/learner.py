@@ -48,6 +48,7 @@ class Reason(StrEnum):
     LOW_CONFIDENCE = "low_confidence"
     FAR_FROM_DATA = "far_from_data"
     NO_DATA = "no_data"
+    NOTHING_NEW = "nothing_new"  # a confident send of values the teammate already has
 
 
 @dataclass(frozen=True, slots=True)

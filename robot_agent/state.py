@@ -85,6 +85,15 @@ class StateAssembler:
                 self.sent[name] = value
         return payload
 
+    def nothing_new(self, action: str) -> bool:
+        """True if communication ``action`` would only repeat what was last sent: it
+        changes no common value and every feature it sends is in F_e, unchanged."""
+        if action in self._common_by_action:
+            return False
+        sends = self._sends[action]
+        e = self.spec.features.e
+        return all(n in e and self.local(n) == self.sent.get(n, 0.0) for n in sends)
+
     def accepts(self, teammate: str, feature: str) -> bool:
         return teammate in self.teammates and (feature in self._listened or feature in self._common)
 

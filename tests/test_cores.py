@@ -314,3 +314,36 @@ def test_robot_decides_at_act_done_on_a_newer_observation_only(lone):
     third = agent.acting
     assert third is not None and third.decision_id > second.decision_id
     assert third.obs_seq == seq + 2, "decided on the reading that came first, at once"
+
+
+def test_a_confident_send_of_nothing_new_asks_instead(tmp_path):
+    """A communication action takes no time and leaves the state as it was: a policy
+    confident in a send of what the teammate already has would send again at every
+    reading. The robot asks instead (the teacher's answer teaches that state)."""
+    from deploy.scenario import load_scenario
+    from protocol.messages import CommMessage
+
+    sc = load_scenario("deploy/scenarios/task2-comm.toml", data_dir=str(tmp_path))
+    s = memory_session(tmp_path, scenario=sc, with_hub=False)
+    try:
+        wait_request(s)
+        assert teach(s, "A", "Wait", "d1").stored  # the robot has a policy and no request
+        agent = s.robots["A"].agent
+        names = sc.state_names("A")
+        x = agent.state.copy()
+        assert x[names.index("Empty")] == x[names.index("Empty_sent")], "nothing new"
+        rng = np.random.default_rng(0)
+        X = np.vstack([x + rng.normal(0, 2, (8, 6)), x + 120 + rng.normal(0, 2, (8, 6))])
+        y = ["SendEmpty"] * 8 + ["Wait"] * 8
+        agent.learner.fit_now(X, y)  # confident in SendEmpty here
+        agent.X, agent.y = list(X), y
+        assert agent.learner.current.decide(agent.state).autonomous
+        assert agent.request is None
+        assert s.run_until(lambda: agent.request is not None, 10)  # after the Wait
+        assert sent(s, "/A/comm/SendEmpty", CommMessage) == [], "nothing was sent"
+        req = agent.request
+        assert (req.decision.reason, req.decision.action) == ("nothing_new", "SendEmpty")
+        last = sent(s, "/A/request", Request)[-1]
+        assert (last.open, last.reason, last.proposed) == (True, "nothing_new", "SendEmpty")
+    finally:
+        s.close()

@@ -100,6 +100,19 @@ def test_values_fe_vs_fc_mismatch_and_ft_on_receipt():
     assert st.vector().tolist()[-1] == 1.0
 
 
+def test_a_send_is_nothing_new_only_when_every_sent_value_is_unchanged():
+    st = StateAssembler(scenario(TASK3_COMM).robot("A"), ("B",))
+    st.set_sensors(BALL)
+    assert st.nothing_new("SendEmpty") and st.nothing_new("SendPassCount")  # 0 as sent
+    st.on_physical_action("PassRamp")
+    assert not st.nothing_new("SendPassCount"), "PassCount 1, sent 0"
+    st.communicate("SendPassCount")
+    assert st.nothing_new("SendPassCount")
+    st.set_sensors(NONE)
+    assert not st.nothing_new("SendEmpty") and st.nothing_new("SendPassCount")
+    assert not st.nothing_new("IncSortColor"), "changing a common value is always news"
+
+
 def test_derived_and_common_features():
     st = StateAssembler(scenario(TASK3_COMM).robot("A"), ("B",))
     st.set_sensors(BALL)
