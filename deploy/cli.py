@@ -384,8 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("experiment", help="run scenarios for N trials and tabulate the results")
     p.add_argument("scenarios", nargs="+", help="scenario files")
-    p.add_argument("--trials", type=int, default=10)
-    p.add_argument("--speed", type=float, default=20.0)
+    p.add_argument("--trials", type=int, default=10, help="trials per scenario (10)")
+    p.add_argument("--speed", type=float, default=20.0, help="simulation speed factor (20)")
     p.add_argument("--seed", type=int, default=1, help="first seed (trial k uses seed + k)")
     p.add_argument("--out", default="results/experiment", help="output directory")
     p.add_argument("--trial-timeout", type=float, default=900.0, help="wall seconds per trial")
@@ -399,11 +399,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("scale", help="the scalability study: metrics against robot count")
     p.add_argument("scenario", help="base scenario (one [[robots]] template), e.g. beacon3")
     p.add_argument("--robots", type=_int_list, default=(1, 3, 5, 7), help="e.g. 1,3,5,7,15,30")
-    p.add_argument("--modes", type=_name_list, default=("synchronous", "offset", "common"))
-    p.add_argument("--trials", type=int, default=2)
+    p.add_argument(
+        "--modes",
+        type=_name_list,
+        default=("synchronous", "offset", "common"),
+        help="learning modes (all three)",
+    )
+    p.add_argument("--trials", type=int, default=2, help="trials per cell (2)")
     p.add_argument("--selections", type=_name_list, default=(), help="compare these f(D)")
     p.add_argument("--selection-robots", type=int, default=7, help="N for the comparison")
-    p.add_argument("--speed", type=float, default=5.0)
+    p.add_argument("--speed", type=float, default=5.0, help="simulation speed factor (5)")
     p.add_argument("--seed", type=int, default=1, help="first seed (trial k uses seed + k)")
     p.add_argument("--out", default="results/scale", help="output directory")
     p.add_argument("--trial-timeout", type=float, default=1800.0, help="wall seconds per trial")
