@@ -81,12 +81,28 @@ def _teammate(state: Mapping[str, float], feature: str, default: float = 0.0) ->
     return next((v for k, v in state.items() if k.endswith(f".{feature}")), default)
 
 
-def _communicate_changes(state: Mapping[str, float]) -> str | None:
-    """Active communication: tell the teammate what it needs and does not know yet."""
-    if "Empty_sent" in state and state["Empty"] != state["Empty_sent"]:
+def _tell_what_the_teammate_needs(
+    state: Mapping[str, float], station: int, phase: int, head: str
+) -> str | None:
+    """Active communication: send a value when the teammate will act on it and does not
+    know it yet, not on every change. When every change was taught, robots were asked
+    to send on each of the many Empty flips while the queue rotates, and on PassCount
+    crossings the teammate never uses; they had not learned at 3600 s.
+
+    - Empty: a 0 as soon as it is news (a robot told "empty" must not Leave), a 1 only
+      once the robot is idle (no ball at its head): while it holds a ball, it may still
+      pass it on.
+    - PassCount: only the colour's passer sends it (the sorter checks both counts), when
+      it crosses the threshold either way; nobody counts in the last phase.
+    """
+    news = "Empty_sent" in state and state["Empty"] != state["Empty_sent"]
+    if news and (state["Empty"] < 0.5 or head == "none"):
         return "SendEmpty"
-    if "PassCount_sent" in state and (state["PassCount"] >= PASS_THRESHOLD) != (
-        state["PassCount_sent"] >= PASS_THRESHOLD
+    if (
+        "PassCount_sent" in state
+        and phase < 2
+        and station != phase
+        and (state["PassCount"] >= PASS_THRESHOLD) != (state["PassCount_sent"] >= PASS_THRESHOLD)
     ):
         return "SendPassCount"
     return None
@@ -100,12 +116,12 @@ def ballsort_task3(robot_id: str, truth: Mapping[str, Any], state: Mapping[str, 
     does not move on. When both queues are empty there is nothing left to examine and the
     colour's sorter moves on at once. Balls left over from an earlier colour are sorted in
     the last phase by the Task 1 rules, so an episode always ends."""
-    message = _communicate_changes(state)
-    if message is not None:
-        return message
     station = int(truth["station"])
     phase = min(int(_teammate(state, "SortColor")), 2)
     head = truth["head"]
+    message = _tell_what_the_teammate_needs(state, station, phase, head)
+    if message is not None:
+        return message
     mate_empty = _teammate(state, "Empty") >= 0.5
     colour_done = phase < 2 and not truth.get("unsorted", {}).get(_TASK3_COLOUR[phase], 0)
     if head == "none":
