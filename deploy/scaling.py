@@ -240,7 +240,9 @@ def plot(rows: list[dict[str, Any]], out: Path, default_selection: str) -> list[
     plt.close(fig)
     compared = [r for r in rows if r["mode"] == "synchronous" and r["n"] == rows[0]["sel_n"]]
     if len({r["selection"] for r in compared}) > 1:
-        keys = ("demos_total", "learning_time", "wait_mean", "idle_per_robot", "busy_share")
+        wanted = ("demos_total", "learning_time", "wait_mean", "wait_p95", "idle_per_robot")
+        # a fixed budget ends every trial before learning does: no learning-time panel
+        keys = [k for k in wanted if any(r[k]["mean"] is not None for r in compared)]
         fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.8))
         names = [r["selection"] for r in compared]
         for ax, key in zip(axes, keys, strict=True):
