@@ -264,7 +264,7 @@ class RobotAgent:
             )
             self.rejections.reject(key, f"from {mate}: {who}")
             return
-        self.assembler.receive(mate, values, told=isinstance(body, CommMessage))
+        self.assembler.receive(mate, values)
         self._refresh_state()
 
     def _on_predecessor(self, rid: str, status: Status) -> None:

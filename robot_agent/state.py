@@ -32,7 +32,6 @@ class StateAssembler:
         self.values: dict[str, float] = {}  # derived and common features
         self.sent: dict[str, float] = {}  # F_e: value last communicated
         self.teammate_values: dict[tuple[str, str], float] = {}
-        self._told: set[tuple[str, str]] = set()  # F_t values that came by communication
         self._published: dict[str, float] = {}  # F_s: value last shared
         self.reset_episode()
 
@@ -44,19 +43,11 @@ class StateAssembler:
         )
 
     def reset_episode(self) -> None:
-        """Derived counts and common values start afresh with every episode, and so does
-        what was sent (F_e) and told (F_t by communication): every teammate's counts
-        restart at the same moment, so a robot starts each episode from the same state
-        instead of last episode's "I told you 10". Shared values are kept: a teammate
-        publishes only on change, and its value after the reset may equal the old one."""
+        """Derived counts and common values start afresh with every episode."""
         for name in self._derived:
             self.values[name] = 0.0
         for name, c in self._common.items():
             self.values[name] = c.initial
-        self.sent.clear()
-        for key in self._told:
-            self.teammate_values.pop(key, None)
-        self._told.clear()
 
     # -- inputs -----------------------------------------------------------------------------
     def set_sensors(self, reading: Mapping[str, float]) -> None:
@@ -106,17 +97,14 @@ class StateAssembler:
     def accepts(self, teammate: str, feature: str) -> bool:
         return teammate in self.teammates and (feature in self._listened or feature in self._common)
 
-    def receive(self, teammate: str, values: Mapping[str, float], told: bool = False) -> None:
+    def receive(self, teammate: str, values: Mapping[str, float]) -> None:
         """Values from a teammate (checked with ``accepts`` first): common ones are
-        adopted at once, the others land in F_t. ``told``: sent by a communication
-        action (forgotten at the next episode), not shared."""
+        adopted at once, the others land in F_t."""
         for name, value in values.items():
             if name in self._common:
                 self.values[name] = float(value)
             if name in self._listened:
                 self.teammate_values[(teammate, name)] = float(value)
-                if told:
-                    self._told.add((teammate, name))
 
     def shared_changes(self) -> dict[str, float]:
         """F_s features whose value changed since last shared (first values included)."""

@@ -133,24 +133,6 @@ def test_derived_and_common_features():
     assert (st.local("SortColor"), st.local("PassCount")) == (0.0, 0.0)
 
 
-def test_what_was_sent_and_told_restarts_with_the_episode_but_shared_values_stay():
-    sc = load_scenario("deploy/scenarios/task3-combined.toml")
-    st = StateAssembler(sc.robot("A"), ("B",))
-    names = sc.state_names("A")
-    st.set_sensors(BALL)
-    for _ in range(10):
-        st.on_physical_action("PassRamp")
-    st.communicate("SendPassCount")
-    st.receive("B", {"PassCount": 10.0}, told=True)
-    st.receive("B", {"Empty": 1.0})  # shared
-    before = dict(zip(names, st.vector().tolist(), strict=True))
-    assert (before["PassCount_sent"], before["B.PassCount"], before["B.Empty"]) == (10, 10, 1)
-    st.reset_episode()
-    after = dict(zip(names, st.vector().tolist(), strict=True))
-    assert (after["PassCount"], after["PassCount_sent"], after["B.PassCount"]) == (0, 0, 0)
-    assert after["B.Empty"] == 1.0, "a shared value is not republished unless it changes"
-
-
 def test_shared_update_is_sent_once_per_change_and_never_otherwise(tmp_path):
     sc = load_scenario("deploy/scenarios/task2-shared.toml", data_dir=str(tmp_path))
     s = memory_session(tmp_path, scenario=sc, with_hub=False)
