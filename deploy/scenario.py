@@ -315,6 +315,7 @@ class RobotSpec:
     common: tuple[CommonSpec, ...] = ()
     teammates: tuple[str, ...] | None = None
     withdraw_after: float = 0.0  # seconds of confidence before a request is withdrawn
+    ask_after: float = 0.0  # seconds of doubt (robot stopped) before it asks
     group: str = ""  # robots of one group pool their demonstrations (common policy)
 
     def __post_init__(self) -> None:
@@ -325,6 +326,11 @@ class RobotSpec:
             self.withdraw_after >= 0,
             "withdraw_after",
             f"must be >= 0 seconds, got {self.withdraw_after}",
+        )
+        _require(
+            self.ask_after >= 0,
+            "ask_after",
+            f"must be >= 0 seconds, got {self.ask_after}",
         )
         comm_actions = [c.action for c in self.comm]
         _require(

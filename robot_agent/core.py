@@ -121,6 +121,7 @@ class RobotAgent:
         self.decision_policy_size = 0
         self._n_observed = len(spec.features.o)
         self._confident_since: float | None = None
+        self._unsure_since: float | None = None
         self.last_action = ""
         self._decision_seq = 0
         self._request_seq = 0
@@ -435,15 +436,19 @@ class RobotAgent:
         communicated = False
         if not decision.autonomous:
             self._confident_since = None
-        elif self._confident_since is None:
-            self._confident_since = self.now
+            if self._unsure_since is None:
+                self._unsure_since = self.now
+        else:
+            self._unsure_since = None
+            if self._confident_since is None:
+                self._confident_since = self.now
         if decision.autonomous and self._may_withdraw():
             assert decision.action is not None
             if self.request is not None:
                 self._close_request("withdrawn")
             self._episode_autonomous += 1
             communicated = self._execute(decision.action, "autonomous")
-        elif self.request is None and not decision.autonomous:
+        elif self.request is None and not decision.autonomous and self._may_ask():
             self._open_request(decision)
         if changed or self.acting is not None or communicated:
             self.publish_status()
@@ -457,9 +462,19 @@ class RobotAgent:
             return True
         return self.now - self._confident_since >= self.spec.withdraw_after
 
+    def _may_ask(self) -> bool:
+        """An unsure robot stops at once but asks only once it has been unsure for
+        ``ask_after`` seconds: a reading taken while the world is in flux (a teammate's
+        update on its way, a ball settling) has passed by the time the teacher answers,
+        the answer is recorded with the settled state, and the passing one is never
+        labelled, so the robot would ask on it again in every episode."""
+        assert self._unsure_since is not None
+        return self.now - self._unsure_since >= self.spec.ask_after
+
     def _execute(self, action: str, mode: str) -> bool:
         """Execute an action; True if it was a communication action (already done)."""
         self._decision_seq += 1
+        self._unsure_since = None
         assert self.state is not None
         record = ExecutedDecision(
             self._decision_seq, tuple(self.state.tolist()), action, mode, self.episode

@@ -133,6 +133,32 @@ def test_withdraw_after_keeps_the_request_open_until_confident_long_enough(lone)
     assert sent(lone, "/A/request", Request)[-1].reason == "withdrawn"
 
 
+def test_ask_after_stops_the_robot_at_once_but_asks_only_when_still_unsure(lone):
+    agent = lone.robots["A"].agent
+    object.__setattr__(agent.spec, "ask_after", 1.0)  # as if set in the scenario
+    assert lone.run_until(lambda: agent.state is not None and agent.learner.current is None, 5)
+    start = lone.world.world.time
+    wait_request(lone)
+    waited = lone.world.world.time - start
+    assert 1.0 <= waited < 1.3, waited  # unsure from the first reading, asked 1 s later
+    assert not sent(lone, "/A/act", ActionCommand)  # stopped meanwhile
+
+
+def test_ask_after_a_passing_doubt_is_never_asked_about(lone):
+    agent = lone.robots["A"].agent
+    object.__setattr__(agent.spec, "ask_after", 1.0)
+    assert lone.run_until(lambda: agent.state is not None, 5)
+    lone.step(3)  # unsure (no policy), not yet asking
+    assert agent.request is None and not agent.last_decision.autonomous
+    x = agent.state
+    rng = np.random.default_rng(0)
+    X = np.vstack([x + rng.normal(0, 2, (8, 3)), x + 120 + rng.normal(0, 2, (8, 3))])
+    agent.learner.fit_now(X, ["Wait"] * 8 + ["SortLeft"] * 8)
+    assert lone.run_until(lambda: bool(sent(lone, "/A/act", ActionCommand)), 5)
+    assert sent(lone, "/A/act", ActionCommand)[0].mode == "autonomous"
+    assert not sent(lone, "/A/request", Request) and agent.n_requests == 0
+
+
 def test_correction_is_stored_with_the_state_of_the_wrong_decision(lone):
     agent = lone.robots["A"].agent
     wait_request(lone)
