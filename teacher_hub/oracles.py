@@ -74,7 +74,6 @@ def ballsort_task2(robot_id: str, truth: Mapping[str, Any], state: Mapping[str, 
 # sorter increments SortColor. PassCount is capped at the threshold in the scenarios.
 PASS_THRESHOLD = 10
 _TASK3_SORTER = ({"red": "SortLeft"}, {"blue": "SortLeft"})  # colour phase -> station
-_TASK3_COLOUR = ("red", "blue")
 
 
 def _teammate(state: Mapping[str, float], feature: str, default: float = 0.0) -> float:
@@ -111,11 +110,13 @@ def _tell_what_the_teammate_needs(
 def ballsort_task3(robot_id: str, truth: Mapping[str, Any], state: Mapping[str, float]) -> str:
     """The rules of Task 3 on the head ball's true colour and the robot's own state.
 
-    The teacher sees the whole world: when both PassCounts say the colour is done but a
-    ball of it is still out (a robot's mistaken pass during learning broke the count), it
-    does not move on. When both queues are empty there is nothing left to examine and the
-    colour's sorter moves on at once. Balls left over from an earlier colour are sorted in
-    the last phase by the Task 1 rules, so an episode always ends."""
+    The colour moves on when both PassCounts say it is done, even if a ball of it is still
+    out (a robot's mistaken pass during learning): the teacher answers from what the
+    robot can sense, because a label that hangs on something outside the state (that
+    ball) gives one state two labels, and the robot, never confident there, would ask
+    about it forever. When both queues are empty there is nothing left to examine and
+    the colour's sorter moves on at once. Balls left over from an earlier colour are
+    sorted in the last phase by the Task 1 rules, so an episode always ends."""
     station = int(truth["station"])
     phase = min(int(_teammate(state, "SortColor")), 2)
     head = truth["head"]
@@ -123,14 +124,13 @@ def ballsort_task3(robot_id: str, truth: Mapping[str, Any], state: Mapping[str, 
     if message is not None:
         return message
     mate_empty = _teammate(state, "Empty") >= 0.5
-    colour_done = phase < 2 and not truth.get("unsorted", {}).get(_TASK3_COLOUR[phase], 0)
     if head == "none":
         if state.get("Empty", 0.0) < 0.5 or not mate_empty:
             return "Wait"
         if phase == 2:
             return "Leave"
         # both queues empty: nothing is left to examine, the colour's sorter moves on
-        return "IncSortColor" if station == phase and colour_done else "Wait"
+        return "IncSortColor" if station == phase else "Wait"
     if phase == 2:
         return _TASK1[station][head]
     if station != phase:  # not this robot's colour: it passes every ball
@@ -140,6 +140,5 @@ def ballsort_task3(robot_id: str, truth: Mapping[str, Any], state: Mapping[str, 
     examined = (
         state.get("PassCount", 0.0) >= PASS_THRESHOLD
         and _teammate(state, "PassCount") >= PASS_THRESHOLD
-        and colour_done
     )
     return "IncSortColor" if examined else "PassRamp"

@@ -50,6 +50,21 @@ def test_task3_teacher_sends_only_what_the_teammate_will_use(robot, station, hea
     assert ballsort_task3(robot, truth, state) == expected
 
 
+@pytest.mark.parametrize("blue_still_out", [0, 1])
+def test_task3_teacher_moves_the_colour_on_by_what_the_robot_can_sense(blue_still_out):
+    """Both counts at the threshold: IncSortColor whether or not a ball of the colour is
+    still out, so one state never gets two labels."""
+    state = comm_state("B", RED, 1, PassCount=10, PassCount_sent=10)
+    state["A.PassCount"] = 10.0
+    truth = {"station": B, "head": "red", "unsorted": {"red": 0, "blue": blue_still_out}}
+    assert ballsort_task3("B", truth, state) == "IncSortColor"
+    idle = comm_state("B", NONE, 1, Empty=1, Empty_sent=1)
+    idle["A.Empty"] = 1.0
+    truth = {"station": B, "head": "none", "unsorted": {"red": 0, "blue": blue_still_out}}
+    assert ballsort_task3("B", truth, idle) == "IncSortColor"
+    assert ballsort_task3("A", {**truth, "station": A}, {**idle}) == "Wait"  # not A's colour
+
+
 def test_task3_shared_state_has_no_sends():
     state = {**RED, "PassCount": 10.0, "Empty": 1.0, "B.PassCount": 10.0, "B.Empty": 1.0}
     state["B.SortColor"] = 0.0
