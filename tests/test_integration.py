@@ -142,10 +142,11 @@ def test_bad_scenario_field_fails_with_its_name(tmp_path):
     assert "teacher.selection" in res.stderr and "psychic" in res.stderr
 
 
-# Task 3 (sort red, then blue, then yellow) is judged over whole sorting episodes.
-TASK3_ACCURACY_BAR = 0.90
-# Active communication and combined do not learn to completion yet (docs/results.md).
-TASK3_SCENARIOS = ["task3-shared"]
+# Task 3 (sort red, then blue, then yellow) is judged over whole sorting episodes. In
+# memory (seeds 1 and 3) learned robots scored 0.90-1.0 in comm and combined, 0.98-1.0 in
+# shared; the errors left are IncSortColor against PassRamp at PassCount 9 against 10.
+TASK3_ACCURACY_BAR = 0.85
+TASK3_SCENARIOS = ["task3-shared", "task3-comm", "task3-combined"]
 
 
 @pytest.mark.slow
