@@ -366,7 +366,14 @@ class RobotAgent:
         self.now = max(self.now, time)
         if self.acting is None or done.decision_id != self.acting.decision_id:
             return
-        if not done.ok:
+        if done.ok:
+            # Counted once done: an action that did not happen (refused, or nothing to
+            # act on) must not move a derived count (a PassCount reset by a sort of no ball
+            # kept a Task 3 colour from ever being done).
+            self.assembler.on_physical_action(done.action)
+            self._share_changes()
+            self._refresh_state()
+        else:
             log.warning("robot %s: world refused %s: %s", self.rid, done.action, done.error)
         decided_on = self.acting.obs_seq
         self.acting = None
@@ -491,11 +498,8 @@ class RobotAgent:
             self._share_changes()  # a common value or a reset count may be shared too
             self._refresh_state()
             return True
-        self.assembler.on_physical_action(action)
-        self._share_changes()
         self.acting = ActionCommand(action, record.decision_id, mode, self.state_seq)
         self.out.send(self.keys.act(self.rid), self.acting)
-        self._refresh_state()
         return False
 
     def _open_request(self, decision: Decision) -> None:

@@ -376,7 +376,9 @@ class HubCore:
             )
 
     def _on_action_done(self, view: RobotView, done: ActionDone) -> None:
-        if done.mode != "autonomous" or not done.ok or not done.truth:
+        # An action that ran and achieved nothing (not ok, with the truth it was chosen
+        # in) is judged too: it was a decision. One refused at once has no truth.
+        if done.mode != "autonomous" or not done.truth:
             return
         state = view.decision_states.get(done.decision_id)
         if state is None:  # judged on the decision's own state, never on the one before

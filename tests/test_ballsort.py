@@ -269,6 +269,7 @@ def test_sort_lands_in_the_bin_after_the_duration_not_before(action: str, side: 
     assert sum(bin_count(world, 1, s, c) for s in ("left", "right") for c in COLOURS) == 1
     assert not world.is_busy("B")
     assert (done.robot_id, done.action, done.truth_at_start) == ("B", action, truth)
+    assert done.error == ""
     assert done.started_at == pytest.approx(started)
     assert done.finished_at == pytest.approx(started + world.params.action_durations[action])
 
@@ -279,6 +280,7 @@ def test_action_with_no_head_ball_takes_its_time_and_moves_nothing() -> None:
     assert world.truth("A")["in_hand"] == "none"
     (done,) = finish(world, "A")
     assert done.finished_at == pytest.approx(1.0)
+    assert done.error == "no ball at the head to SortLeft"  # it did not happen
     assert not any(b["where"] == "bin" for b in world.snapshot()["balls"])
 
 

@@ -10,6 +10,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from deploy.scenario import load_scenario
 from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import (
@@ -24,6 +25,8 @@ from protocol.transport import MemoryTransport
 from teacher_hub.node import HubConfig, build_hub
 from teacher_hub.selection import PendingRequest, fifo, get_selection, random_choice
 from tests.harness import memory_session, oracle_accuracy
+
+TASK3_SHARED = "deploy/scenarios/task3-shared.toml"
 
 
 @pytest.fixture
@@ -297,6 +300,44 @@ def test_hub_judges_an_action_on_its_own_decision_state_even_if_done_arrives_fir
         (judged,) = [r for r in rows if r["kind"] == "judged"]
         assert judged["decision_id"] == 2
         assert judged["state"] == dict(zip(features, red, strict=True))
+        # an action that ran and achieved nothing is still a decision, and is judged
+        hub.handle(keys.status("A"), status(3, (0.0, 0.0, 0.0), "SortLeft"))
+        none = {"head": "none", "station": 0}
+        nothing = ActionDone("SortLeft", 3, "autonomous", False, "no ball", 3.0, none)
+        hub.handle(keys.act_done("A"), encode(nothing, "world", 3, 4.0))
+        last = [r for r in rows if r["kind"] == "judged"][-1]
+        assert (last["decision_id"], last["action"], last["expected"]) == (3, "SortLeft", "Wait")
+    finally:
+        s.close()
+
+
+def test_a_derived_count_moves_only_when_the_action_happened(tmp_path):
+    """PassCount counts at act/done, and only if the world did the action: a sort of no
+    ball (done not ok) kept a Task 3 colour from ever being done when it reset the count."""
+    from protocol.messages import ActionDone
+
+    sc = load_scenario(TASK3_SHARED, data_dir=str(tmp_path))
+    s = memory_session(tmp_path, sc, with_hub=False)
+    try:
+        agent = s.robots["A"].agent
+        keys = Keys(sc.session)
+        assert s.run_until(lambda: agent.state is not None, 5)
+        count = agent.features.index("PassCount")
+
+        def act_and_finish(action: str, ok: bool) -> None:
+            agent._execute(action, "demonstrated")
+            assert agent.state[count] == before  # not while the action runs
+            done = ActionDone(action, agent.acting.decision_id, "demonstrated", ok, "", 0, {})
+            agent.handle(keys.act_done("A"), encode(done, "world", 1, agent.now))
+
+        before = 0.0
+        act_and_finish("PassRamp", ok=True)
+        assert agent.state[count] == 1.0
+        before = 1.0
+        act_and_finish("SortLeft", ok=False)  # nothing at the head: no sort, no reset
+        assert agent.state[count] == 1.0
+        act_and_finish("SortLeft", ok=True)
+        assert agent.state[count] == 0.0
     finally:
         s.close()
 

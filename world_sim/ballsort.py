@@ -135,13 +135,18 @@ class BallSortParams:
 
 @dataclass(frozen=True)
 class CompletedAction:
-    """A finished durative action, with the ground truth it was chosen in (for the oracle)."""
+    """A finished durative action, with the ground truth it was chosen in (for the oracle).
+
+    ``error`` is set when the action ran its time and achieved nothing (a sort or pass
+    with no ball at the head): it was still a decision to judge, but it did not happen,
+    so it must not count as one (a derived count such as PassCount stays as it was)."""
 
     robot_id: str
     action: str
     started_at: float
     finished_at: float
     truth_at_start: dict
+    error: str = ""
 
 
 @dataclass(eq=False)
@@ -423,6 +428,9 @@ class BallSortWorld:
             started_at=st.started * self._dt,
             finished_at=self._step * self._dt,
             truth_at_start=st.truth_at_start,
+            error=f"no ball at the head to {st.action}"
+            if ball is None and st.action in _CARRY_ACTIONS
+            else "",
         )
         st.action = ""
         st.in_hand = None

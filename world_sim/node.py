@@ -184,7 +184,7 @@ class WorldNode:
                 continue
             cmd, truth = entry
             started = done.started_at + self.time_offset
-            self._send_done(done.robot_id, cmd, True, "", started, truth)
+            self._send_done(done.robot_id, cmd, not done.error, done.error, started, truth)
             self._send_obs(done.robot_id)
         spec = self.cfg.scenario.world
         if now >= self._next["obs"]:
