@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 NO_MODEL = Decision(None, 0.0, None, 1.0, math.inf, 0.0, Reason.NO_DATA)
 HEARTBEAT = 1.0  # sim seconds between status messages when nothing changes
 MAX_COMM_CHAIN = 3  # communication actions in a row before the robot waits for a new reading
+RECENT_STATES = 64  # states kept by time, to record a demonstration with the one it answered
 POLICY_WAIT = 2.0  # wall seconds a decision may wait for the policy that includes a new demo
 
 
@@ -122,6 +123,7 @@ class RobotAgent:
         self._n_observed = len(spec.features.o)
         self._confident_since: float | None = None
         self._unsure_since: float | None = None
+        self._recent_states: deque[tuple[float, tuple[float, ...]]] = deque(maxlen=RECENT_STATES)
         self.last_action = ""
         self._decision_seq = 0
         self._request_seq = 0
@@ -238,7 +240,7 @@ class RobotAgent:
         elif parsed.kind is KeyKind.DEMO:
             env = self.rejections.decode(key, payload, Demonstration)
             if env is not None:
-                self._on_demonstration(env.body)  # type: ignore[arg-type]
+                self._on_demonstration(env.time, env.body)  # type: ignore[arg-type]
 
     def _on_teammate(self, key: str, kind: KeyKind, mate: str, name: str, payload: bytes) -> None:
         """Shared-state updates and communication from teammates land in F_t."""
@@ -325,6 +327,17 @@ class RobotAgent:
     def _refresh_state(self) -> None:
         if self.assembler.sensors or not self.assembler.sensor_features:
             self.state = self.assembler.vector()
+            self._recent_states.append((self.now, tuple(self.state.tolist())))
+
+    def _state_at(self, time: float) -> tuple[float, ...]:
+        """The robot's most recent state as of ``time``: a demonstration answers what the
+        teacher saw when it sent it. Recorded with the state at arrival instead, a ball
+        reaching the head in between labelled a ball "Wait"; that one wrong point set its
+        boundary's threshold above what the robot could reach, and it asked forever."""
+        for at, state in reversed(self._recent_states):
+            if at <= time:
+                return state
+        return self._recent_states[0][1] if self._recent_states else tuple(self.state.tolist())
 
     def _share_changes(self) -> None:
         for feature, value in self.assembler.shared_changes().items():
@@ -550,12 +563,12 @@ class RobotAgent:
         self.out.send(self.keys.request(self.rid), msg)
 
     # -- demonstrations ---------------------------------------------------------------------
-    def _on_demonstration(self, demo: Demonstration) -> None:
+    def _on_demonstration(self, sent_at: float, demo: Demonstration) -> None:
         if demo.action not in self.actions:
             self._ack(demo, False, f"unknown action {demo.action!r}", ())
             return
         if demo.kind == "request":
-            self._on_requested_demo(demo)
+            self._on_requested_demo(sent_at, demo)
         elif demo.kind == "correction":
             self._on_correction(demo)
         else:
@@ -584,7 +597,7 @@ class RobotAgent:
         self._ack(demo, True, "", state)
         return new
 
-    def _on_requested_demo(self, demo: Demonstration) -> None:
+    def _on_requested_demo(self, sent_at: float, demo: Demonstration) -> None:
         if demo.demo_id in self.store:  # a resend: acknowledge again, nothing else
             self._ack(demo, True, "", ())
             return
@@ -592,7 +605,7 @@ class RobotAgent:
             self._ack(demo, False, f"request {demo.request_id} is not open", ())
             return
         assert self.state is not None
-        state = tuple(self.state.tolist())  # the most recent state, not the one that asked
+        state = self._state_at(sent_at)  # the most recent state, not the one that asked
         if self._store(demo, state, self._decision_seq + 1):
             self._close_request("answered")
             self._execute(demo.action, "demonstrated")

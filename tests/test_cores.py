@@ -53,7 +53,7 @@ def teach(session, rid: str, action: str, demo_id: str, request_id: int | None =
     rq = agent.request.request_id if request_id is None else request_id
     demo = Demonstration(demo_id, "request", action, rq, 0)
     MemoryTransport(session.bus).put(
-        Keys(session.scenario.session).demo(rid), encode(demo, "hub", 1, 0)
+        Keys(session.scenario.session).demo(rid), encode(demo, "hub", 1, session.world.world.time)
     )
     session.pump()
     return sent(session, f"/{rid}/ack", DemoAck)[-1]
@@ -160,6 +160,27 @@ def test_ask_after_a_passing_doubt_is_never_asked_about(lone):
     assert lone.run_until(lambda: bool(sent(lone, "/A/act", ActionCommand)), 5)
     assert sent(lone, "/A/act", ActionCommand)[0].mode == "autonomous"
     assert not sent(lone, "/A/request", Request) and agent.n_requests == 0
+
+
+def test_a_demonstration_is_recorded_with_the_state_as_of_when_it_was_sent(lone):
+    """The teacher answered what it saw when it sent the answer; a reading that arrived
+    since (a ball reaching the head) must not get that label."""
+    agent = lone.robots["A"].agent
+    wait_request(lone)
+    seen = []  # (time, state) as the robot had it after each world step
+    while len({state for _, state in seen}) < 3:
+        lone.step()
+        seen.append((agent.now, tuple(agent.state.tolist())))
+    sent_at, answered = next((t, st) for t, st in seen if st != seen[-1][1])
+    assert answered != tuple(agent.state.tolist())  # the robot has moved on since
+    demo = Demonstration("d-then", "request", "Wait", agent.request.request_id, 0)
+    MemoryTransport(lone.bus).put(
+        Keys(lone.scenario.session).demo("A"), encode(demo, "hub", 1, sent_at)
+    )
+    lone.pump()
+    ack = sent(lone, "/A/ack", DemoAck)[-1]
+    assert ack.stored and ack.state == answered
+    assert lone.robots["A"].store.all()[-1].state == answered
 
 
 def test_correction_is_stored_with_the_state_of_the_wrong_decision(lone):
