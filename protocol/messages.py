@@ -551,7 +551,10 @@ class ActionCommand(Message):
 
 
 class ActionDone(Message):
-    """World → robot (and teacher): a physical action finished, or was refused (ok False).
+    """World → robot (and teacher): a physical action finished, or did not happen (ok
+    False): refused at once (a busy robot, an unknown action; ``truth`` empty), or it ran
+    its time with nothing to act on (a sort with no ball at the head; ``truth`` given, so
+    the teacher still judges the decision). The robot moves derived counts only on ok.
 
     ``truth`` is the oracle's ground truth for the robot when the observation named by
     the command's ``obs_seq`` was taken (at the start of the action if that is unknown).

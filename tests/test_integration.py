@@ -99,14 +99,11 @@ def test_processes_started_by_hand_find_each_other(tmp_path, session_name, proce
     scenario = tmp_path / "quick.toml"
     text = (REPO / TASK1).read_text()
     text = text.replace("clean_episodes = 3", "clean_episodes = 2")
-    # This test is about discovery, not Task 1's learning: with withdraw_after 0 a robot
-    # may ask and withdraw at every noisy reading of one borderline ball and never be
-    # answered (CI, 2026-12-14: 476 requests, 7 demonstrations in 1800 s). In memory,
-    # withdraw_after 2 learned seeds 1-6 in 85-107 s.
-    text = text.replace('classifier = "gmm" }', 'classifier = "gmm" }\nwithdraw_after = 2.0')
     scenario.write_text(text)
     quick = tomllib.loads(scenario.read_text())
     assert quick["stop"]["clean_episodes"] == 2
+    # the scenario's own setting (task1.toml says why): a robot that withdraws at once
+    # could ask about one colour forever, never answered (CI, 2026-12-14)
     assert [r["withdraw_after"] for r in quick["robots"]] == [2.0, 2.0]
     common = ["--session", session_name, "--speed", "20", "--data-dir", str(tmp_path / "d")]
     net = ["--connect", endpoint, "--no-multicast"]
