@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -31,8 +32,11 @@ TASK3_SHARED = "deploy/scenarios/task3-shared.toml"
 
 @pytest.fixture
 def lone(tmp_path):
-    """Robots and world, no hub: the test plays the teacher."""
-    s = memory_session(tmp_path, with_hub=False)
+    """Robots and world, no hub: the test plays the teacher. Requests are withdrawn at
+    once, as in the paper (task1.toml waits 2 s; tests that need that set it)."""
+    sc = load_scenario(Path("deploy/scenarios/task1.toml"), data_dir=str(tmp_path))
+    robots = tuple(dataclasses.replace(r, withdraw_after=0.0) for r in sc.robots)
+    s = memory_session(tmp_path, dataclasses.replace(sc, robots=robots), with_hub=False)
     yield s
     s.close()
 
