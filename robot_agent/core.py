@@ -267,7 +267,7 @@ class RobotAgent:
             )
             self.rejections.reject(key, f"from {mate}: {who}")
             return
-        self.assembler.receive(mate, values)
+        self.assembler.receive(mate, values, told=isinstance(body, CommMessage))
         self._refresh_state()
 
     def _on_predecessor(self, rid: str, status: Status) -> None:

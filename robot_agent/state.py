@@ -32,6 +32,7 @@ class StateAssembler:
         self.values: dict[str, float] = {}  # derived and common features
         self.sent: dict[str, float] = {}  # F_e: value last communicated
         self.teammate_values: dict[tuple[str, str], float] = {}
+        self._told: set[tuple[str, str]] = set()  # F_t values that came by communication
         self._published: dict[str, float] = {}  # F_s: value last shared
         self.reset_episode()
 
@@ -43,11 +44,20 @@ class StateAssembler:
         )
 
     def reset_episode(self) -> None:
-        """Derived counts and common values start afresh with every episode."""
+        """Derived counts and common values start afresh with every episode, and so does
+        what was said: F_e and the values teammates told. Every robot resets at the same
+        boundary, so F_e still mirrors the teammate's copy, and a count told in the last
+        episode is not left standing after the teller's count restarted (a robot had to
+        learn to take it back, a rare state it then got wrong). Shared values are kept:
+        the sharer publishes each change, so the copy stays true across the boundary."""
         for name in self._derived:
             self.values[name] = 0.0
         for name, c in self._common.items():
             self.values[name] = c.initial
+        self.sent.clear()
+        for key in self._told:
+            self.teammate_values.pop(key, None)
+        self._told.clear()
 
     # -- inputs -----------------------------------------------------------------------------
     def set_sensors(self, reading: Mapping[str, float]) -> None:
@@ -97,14 +107,19 @@ class StateAssembler:
     def accepts(self, teammate: str, feature: str) -> bool:
         return teammate in self.teammates and (feature in self._listened or feature in self._common)
 
-    def receive(self, teammate: str, values: Mapping[str, float]) -> None:
+    def receive(self, teammate: str, values: Mapping[str, float], *, told: bool = False) -> None:
         """Values from a teammate (checked with ``accepts`` first): common ones are
-        adopted at once, the others land in F_t."""
+        adopted at once, the others land in F_t. ``told``: they came by a communication
+        action, not by sharing (they last until the episode ends)."""
         for name, value in values.items():
             if name in self._common:
                 self.values[name] = float(value)
             if name in self._listened:
                 self.teammate_values[(teammate, name)] = float(value)
+                if told:
+                    self._told.add((teammate, name))
+                else:
+                    self._told.discard((teammate, name))
 
     def shared_changes(self) -> dict[str, float]:
         """F_s features whose value changed since last shared (first values included)."""

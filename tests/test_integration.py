@@ -140,13 +140,12 @@ def test_bad_scenario_field_fails_with_its_name(tmp_path):
 
 
 # Task 3 (sort red, then blue, then yellow) is judged over whole sorting episodes. In
-# memory (seeds 1 and 3) learned robots scored 0.90-1.0 in comm and combined, 0.98-1.0 in
-# shared; the errors left are IncSortColor against PassRamp at PassCount 9 against 10.
+# memory learned robots scored 0.98-1.0 in shared; in comm and combined 0.88-1.0 until
+# told values were kept across episodes (a robot had to learn to take a stale PassCount
+# back, and a combined CI run failed on it at 0.57), 1.0 since (comm seed 1, combined
+# seeds 1 and 3).
 TASK3_ACCURACY_BAR = 0.85
-# Combined is left out for now: it learns, but in its first CI run (2026-12-14) robot A
-# then passed instead of telling its PassCount of 10 (28 times), the colour never moved
-# on, and its evaluation accuracy was 0.57 (docs/results.md, Task 3).
-TASK3_SCENARIOS = ["task3-shared", "task3-comm"]
+TASK3_SCENARIOS = ["task3-shared", "task3-comm", "task3-combined"]
 
 
 @pytest.mark.slow

@@ -133,6 +133,44 @@ def test_derived_and_common_features():
     assert (st.local("SortColor"), st.local("PassCount")) == (0.0, 0.0)
 
 
+def test_a_new_episode_forgets_what_was_told_but_not_what_was_shared():
+    """F_e and told F_t values reset together at the episode boundary, so F_e still
+    mirrors the teammate's copy; a shared copy stays (its sharer publishes changes)."""
+    a = {  # Task 3 combined: Empty shared, PassCount told
+        **TASK3_COMM,
+        "features": {
+            **TASK3_COMM["features"],
+            "s": ["Empty"],
+            "c": ["PassCount"],
+            "e": ["PassCount"],
+        },
+        "actions": {**TASK3_COMM["actions"], "c": ["IncSortColor", "SendPassCount"]},
+        "comm": TASK3_COMM["comm"][:2],
+    }
+    st = StateAssembler(scenario(a).robot("A"), ("B",))
+    st.set_sensors(BALL)
+    for _ in range(10):
+        st.on_physical_action("PassRamp")
+    st.communicate("SendPassCount")
+    st.receive("B", {"PassCount": 10.0}, told=True)
+    st.receive("B", {"Empty": 1.0})  # shared, not told
+
+    def values() -> dict[str, float]:
+        return dict(zip(st.names, st.vector().tolist(), strict=True))
+
+    before = values()
+    assert (before["PassCount_sent"], before["B.PassCount"], before["B.Empty"]) == (10, 10, 1)
+    st.reset_episode()
+    after = values()
+    assert (after["PassCount"], after["PassCount_sent"], after["B.PassCount"]) == (0, 0, 0)
+    assert after["B.Empty"] == 1.0, "a shared value is kept"
+    assert st.nothing_new("SendPassCount"), "0 as (not) sent this episode"
+    st.receive("B", {"PassCount": 4.0}, told=True)
+    st.receive("B", {"PassCount": 5.0})  # shared after being told: kept from now on
+    st.reset_episode()
+    assert values()["B.PassCount"] == 5.0
+
+
 def test_shared_update_is_sent_once_per_change_and_never_otherwise(tmp_path):
     sc = load_scenario("deploy/scenarios/task2-shared.toml", data_dir=str(tmp_path))
     s = memory_session(tmp_path, scenario=sc, with_hub=False)
@@ -153,6 +191,36 @@ def test_shared_update_is_sent_once_per_change_and_never_otherwise(tmp_path):
         b = s.robots["B"].agent
         assert b.state[-1] == values[-1], "it landed in B's F_t"
         assert s.robots["A"].agent.out.sent["shared"] == len(values)
+    finally:
+        s.close()
+
+
+@pytest.mark.parametrize(
+    ("scenario_file", "key_of", "message", "kept"),
+    [
+        (
+            "task2-comm",
+            lambda k: k.comm("B", "SendEmpty"),
+            CommMessage("SendEmpty", {"Empty": 1.0}),
+            0.0,
+        ),
+        ("task2-shared", lambda k: k.shared("B", "Empty"), SharedUpdate("Empty", 1.0), 1.0),
+    ],
+    ids=["told", "shared"],
+)
+def test_a_teammate_value_lasts_the_episode_if_told_and_longer_if_shared(
+    tmp_path, scenario_file, key_of, message, kept
+):
+    sc = load_scenario(f"deploy/scenarios/{scenario_file}.toml", data_dir=str(tmp_path))
+    s = memory_session(tmp_path, scenario=sc, with_hub=False)
+    try:
+        s.step(5)
+        a = s.robots["A"].agent
+        MemoryTransport(s.bus).put(key_of(Keys(sc.session)), encode(message, "B", 1, 0.0))
+        s.pump()
+        assert a.assembler.vector()[-1] == 1.0, "it landed in F_t"
+        a.assembler.reset_episode()
+        assert a.assembler.vector()[-1] == kept
     finally:
         s.close()
 
