@@ -36,7 +36,7 @@ from msgspec import Meta, Raw
 
 from protocol.errors import ProtocolError
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: CommMessage carries the teller's episode
 MAX_PAYLOAD_BYTES = 1 << 20
 MAX_STR = 256
 MAX_ITEMS = 4096
@@ -666,11 +666,16 @@ class SharedUpdate(Message):
 
 
 class CommMessage(Message):
-    """Robot → teammates: a communication action and the feature values it sends."""
+    """Robot → teammates: a communication action and the feature values it sends.
+
+    ``episode`` is the teller's: a told value lasts that episode, so a receiver keeps a
+    value sent in the next episode that reaches it before it has seen that episode begin,
+    and ignores one from an episode it has left."""
 
     TYPE: ClassVar[str] = "comm"
     action: Str
     values: FloatMap
+    episode: int
 
 
 class WorldSnapshot(Message):

@@ -259,6 +259,16 @@ class RobotAgent:
             values = {body.feature: body.value}
         else:
             assert isinstance(body, CommMessage)
+            if body.episode < self.episode:  # told for an episode this robot has left
+                log.info(
+                    "robot %s: %s from %s told in episode %d, now %d: ignored",
+                    self.rid,
+                    body.action,
+                    mate,
+                    body.episode,
+                    self.episode,
+                )
+                return
             values = dict(body.values)
         unknown = [f for f in values if not self.assembler.accepts(mate, f)]
         if unknown:  # refuse the whole message: a state is never half updated
@@ -267,7 +277,8 @@ class RobotAgent:
             )
             self.rejections.reject(key, f"from {mate}: {who}")
             return
-        self.assembler.receive(mate, values, told=isinstance(body, CommMessage))
+        told_in = body.episode if isinstance(body, CommMessage) else None
+        self.assembler.receive(mate, values, told_in=told_in)
         self._refresh_state()
 
     def _on_predecessor(self, rid: str, status: Status) -> None:
@@ -415,7 +426,7 @@ class RobotAgent:
         self.episode = episode
         self._episode_dirty = self.request is not None
         self._episode_autonomous = 0
-        self.assembler.reset_episode()
+        self.assembler.reset_episode(episode)
 
     @property
     def learned(self) -> bool:
@@ -509,7 +520,9 @@ class RobotAgent:
         self.mode = Mode.AUTONOMOUS if mode == "autonomous" else Mode.TAUGHT
         if action not in self.physical:
             values = self.assembler.communicate(action)
-            self.out.send(self.keys.comm(self.rid, action), CommMessage(action, values))
+            self.out.send(
+                self.keys.comm(self.rid, action), CommMessage(action, values, self.episode)
+            )
             self._share_changes()  # a common value or a reset count may be shared too
             self._refresh_state()
             return True

@@ -32,7 +32,8 @@ class StateAssembler:
         self.values: dict[str, float] = {}  # derived and common features
         self.sent: dict[str, float] = {}  # F_e: value last communicated
         self.teammate_values: dict[tuple[str, str], float] = {}
-        self._told: set[tuple[str, str]] = set()  # F_t values that came by communication
+        self._told: dict[tuple[str, str], int] = {}  # F_t told by communication: episode
+        self._common_told: dict[str, tuple[int, float]] = {}  # common: (episode, value)
         self._published: dict[str, float] = {}  # F_s: value last shared
         self.reset_episode()
 
@@ -43,21 +44,24 @@ class StateAssembler:
             n for n in self.spec.features.local if n not in self._derived and n not in self._common
         )
 
-    def reset_episode(self) -> None:
+    def reset_episode(self, episode: int = 0) -> None:
         """Derived counts and common values start afresh with every episode, and so does
-        what was said: F_e and the values teammates told. Every robot resets at the same
-        boundary, so F_e still mirrors the teammate's copy, and a count told in the last
-        episode is not left standing after the teller's count restarted (a robot had to
-        learn to take it back, a rare state it then got wrong). Shared values are kept:
-        the sharer publishes each change, so the copy stays true across the boundary."""
+        what was said: F_e and the values teammates told in earlier episodes. Every
+        robot resets at the same boundary, so F_e still mirrors the teammate's copy, and
+        a count told in the last episode is not left standing after the teller's count
+        restarted (a robot had to learn to take it back, a rare state it then got wrong).
+        A value told in ``episode`` itself (it arrived before this robot saw the episode
+        begin), common ones included, is kept. Shared values are kept: the sharer
+        publishes each change."""
         for name in self._derived:
             self.values[name] = 0.0
         for name, c in self._common.items():
-            self.values[name] = c.initial
+            told_in, value = self._common_told.get(name, (-1, c.initial))
+            self.values[name] = value if told_in >= episode else c.initial
         self.sent.clear()
-        for key in self._told:
+        for key in [k for k, told_in in self._told.items() if told_in < episode]:
             self.teammate_values.pop(key, None)
-        self._told.clear()
+            del self._told[key]
 
     # -- inputs -----------------------------------------------------------------------------
     def set_sensors(self, reading: Mapping[str, float]) -> None:
@@ -107,19 +111,23 @@ class StateAssembler:
     def accepts(self, teammate: str, feature: str) -> bool:
         return teammate in self.teammates and (feature in self._listened or feature in self._common)
 
-    def receive(self, teammate: str, values: Mapping[str, float], *, told: bool = False) -> None:
+    def receive(
+        self, teammate: str, values: Mapping[str, float], *, told_in: int | None = None
+    ) -> None:
         """Values from a teammate (checked with ``accepts`` first): common ones are
-        adopted at once, the others land in F_t. ``told``: they came by a communication
-        action, not by sharing (they last until the episode ends)."""
+        adopted at once, the others land in F_t. ``told_in``: the teller's episode when
+        they came by a communication action (they last that episode), None when shared."""
         for name, value in values.items():
             if name in self._common:
                 self.values[name] = float(value)
+                if told_in is not None:
+                    self._common_told[name] = (told_in, float(value))
             if name in self._listened:
                 self.teammate_values[(teammate, name)] = float(value)
-                if told:
-                    self._told.add((teammate, name))
+                if told_in is None:
+                    self._told.pop((teammate, name), None)
                 else:
-                    self._told.discard((teammate, name))
+                    self._told[(teammate, name)] = told_in
 
     def shared_changes(self) -> dict[str, float]:
         """F_s features whose value changed since last shared (first values included)."""

@@ -15,6 +15,7 @@ from deploy.scenario import load_scenario
 from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import (
+    PROTOCOL_VERSION,
     ActionCommand,
     DemoAck,
     Demonstration,
@@ -215,7 +216,7 @@ def test_correction_is_stored_with_the_state_of_the_wrong_decision(lone):
         b"",
         b"\xff\xfe",
         msgpack.packb({"v": 99, "t": "obs"}),
-        msgpack.packb({"v": 1, "t": "demo"}),
+        msgpack.packb({"v": PROTOCOL_VERSION, "t": "demo"}),
         encode(Request(1, True, "x", (), (), (), "", 0.0, 0.0), "A", 1, 0.0),
     ],
     ids=["empty", "garbage", "wrong-version", "no-body", "wrong-type"],

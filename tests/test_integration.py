@@ -12,7 +12,7 @@ import msgpack
 import pytest
 
 from protocol.keys import Keys
-from protocol.messages import Clock, encode
+from protocol.messages import PROTOCOL_VERSION, Clock, encode
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
 from tests.conftest import REPO, free_port, wait_until
@@ -33,8 +33,12 @@ def _garbage() -> list[bytes]:
     return [
         b"",
         b"\x93\x01\x02",  # msgpack, but not a map
-        msgpack.packb({"v": 2, "t": "obs", "src": "x", "seq": 1, "time": 0.0, "body": {}}),
-        msgpack.packb({"v": 1, "t": "demo", "src": "x", "seq": 1, "time": 0.0, "body": {}}),
+        msgpack.packb(
+            {"v": PROTOCOL_VERSION + 1, "t": "obs", "src": "x", "seq": 1, "time": 0.0, "body": {}}
+        ),
+        msgpack.packb(
+            {"v": PROTOCOL_VERSION, "t": "demo", "src": "x", "seq": 1, "time": 0.0, "body": {}}
+        ),
         encode(Clock(1.0, 1, 0), "world", 1, 0.0),  # valid, but the wrong type for any robot key
     ]
 

@@ -66,7 +66,7 @@ EXAMPLES = [
     WorldSnapshot("ballsort", 2, {"balls": [{"x": 1.0, "colour": "red"}]}, {"A": {"head": "red"}}),
     TeacherStatus("scripted", "A", ("A", "B"), 0.25, 4, 1, "learning"),
     SharedUpdate("Empty", 1.0),
-    CommMessage("SendEmpty", {"Empty": 0.0}),
+    CommMessage("SendEmpty", {"Empty": 0.0}, 1),
     PooledDemo("hub-x-2", "r03", "request", "Forward", ("d1", "a1"), (812.0, 0.1)),
 ]
 

@@ -152,7 +152,7 @@ def test_a_new_episode_forgets_what_was_told_but_not_what_was_shared():
     for _ in range(10):
         st.on_physical_action("PassRamp")
     st.communicate("SendPassCount")
-    st.receive("B", {"PassCount": 10.0}, told=True)
+    st.receive("B", {"PassCount": 10.0}, told_in=1)
     st.receive("B", {"Empty": 1.0})  # shared, not told
 
     def values() -> dict[str, float]:
@@ -160,15 +160,30 @@ def test_a_new_episode_forgets_what_was_told_but_not_what_was_shared():
 
     before = values()
     assert (before["PassCount_sent"], before["B.PassCount"], before["B.Empty"]) == (10, 10, 1)
-    st.reset_episode()
+    st.reset_episode(2)
     after = values()
     assert (after["PassCount"], after["PassCount_sent"], after["B.PassCount"]) == (0, 0, 0)
     assert after["B.Empty"] == 1.0, "a shared value is kept"
     assert st.nothing_new("SendPassCount"), "0 as (not) sent this episode"
-    st.receive("B", {"PassCount": 4.0}, told=True)
+    st.receive("B", {"PassCount": 4.0}, told_in=2)
     st.receive("B", {"PassCount": 5.0})  # shared after being told: kept from now on
-    st.reset_episode()
+    st.reset_episode(3)
     assert values()["B.PassCount"] == 5.0
+
+
+def test_a_value_told_in_the_next_episode_survives_the_receivers_reset():
+    """The teller may see an episode begin, and speak, before the receiver sees it: what
+    it told belongs to the new episode and is kept, common values included."""
+    st = StateAssembler(scenario(TASK3_COMM).robot("A"), ("B",))
+    st.set_sensors(BALL)
+    st.receive("B", {"PassCount": 7.0}, told_in=1)
+    st.receive("B", {"PassCount": 10.0}, told_in=2)  # B is in episode 2 already
+    st.receive("B", {"SortColor": 1.0}, told_in=2)
+    st.reset_episode(2)
+    assert st.vector().tolist()[-3] == 10.0, "B.PassCount told in episode 2"
+    assert st.local("SortColor") == 1.0, "SortColor incremented in episode 2"
+    st.reset_episode(3)
+    assert st.vector().tolist()[-3] == 0.0 and st.local("SortColor") == 0.0
 
 
 def test_shared_update_is_sent_once_per_change_and_never_otherwise(tmp_path):
@@ -201,7 +216,7 @@ def test_shared_update_is_sent_once_per_change_and_never_otherwise(tmp_path):
         (
             "task2-comm",
             lambda k: k.comm("B", "SendEmpty"),
-            CommMessage("SendEmpty", {"Empty": 1.0}),
+            CommMessage("SendEmpty", {"Empty": 1.0}, 1),
             0.0,
         ),
         ("task2-shared", lambda k: k.shared("B", "Empty"), SharedUpdate("Empty", 1.0), 1.0),
@@ -218,9 +233,29 @@ def test_a_teammate_value_lasts_the_episode_if_told_and_longer_if_shared(
         a = s.robots["A"].agent
         MemoryTransport(s.bus).put(key_of(Keys(sc.session)), encode(message, "B", 1, 0.0))
         s.pump()
-        assert a.assembler.vector()[-1] == 1.0, "it landed in F_t"
-        a.assembler.reset_episode()
+        assert a.episode == 1 and a.assembler.vector()[-1] == 1.0, "it landed in F_t"
+        a.assembler.reset_episode(2)
         assert a.assembler.vector()[-1] == kept
+    finally:
+        s.close()
+
+
+def test_a_value_told_in_an_episode_the_robot_has_left_is_ignored(tmp_path):
+    sc = load_scenario("deploy/scenarios/task2-comm.toml", data_dir=str(tmp_path))
+    s = memory_session(tmp_path, scenario=sc, with_hub=False)
+    try:
+        s.step(5)
+        a = s.robots["A"].agent
+        key = Keys(sc.session).comm("B", "SendEmpty")
+        late = CommMessage("SendEmpty", {"Empty": 1.0}, a.episode - 1)
+        MemoryTransport(s.bus).put(key, encode(late, "B", 1, 0.0))
+        s.pump()
+        assert a.assembler.vector()[-1] == 0.0 and a.rejections.count == 0
+        MemoryTransport(s.bus).put(
+            key, encode(CommMessage("SendEmpty", {"Empty": 1.0}, a.episode), "B", 2, 0.0)
+        )
+        s.pump()
+        assert a.assembler.vector()[-1] == 1.0
     finally:
         s.close()
 
@@ -233,7 +268,7 @@ def test_a_teammate_value_lasts_the_episode_if_told_and_longer_if_shared(
         (lambda k: k.shared("B", "Empty"), SharedUpdate("Empty", 1.0), "C"),  # impostor
         (
             lambda k: k.comm("B", "SendEmpty"),
-            CommMessage("SendEmpty", {"Empty": 1.0, "X": 2.0}),
+            CommMessage("SendEmpty", {"Empty": 1.0, "X": 2.0}, 1),
             "B",
         ),
         (lambda k: k.shared("B", "Empty"), ActionCommand("Wait", 1, "autonomous", 0), "B"),  # type

@@ -25,6 +25,7 @@ from deploy.viewer import DELIVERY_TYPES, ViewerBridge, ViewerConfig
 from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import (
+    PROTOCOL_VERSION,
     Clock,
     CommMessage,
     DemoAck,
@@ -236,7 +237,7 @@ def test_bridge_draws_world_robots_teacher_and_counts_traffic(scenario, tmp_path
     teacher = TeacherStatus("scripted", "A", ("B",), 0.25, 1, 0, "learning")
     r.put(k.teacher("hub"), teacher, "hub", 2, 3.8)
     r.put(k.shared("A", "holding"), SharedUpdate("holding", 1.0), "A", 5, 4.0)
-    r.put(k.comm("B", "TellEmpty"), CommMessage("TellEmpty", {"Empty": 1.0}), "B", 1, 4.1)
+    r.put(k.comm("B", "TellEmpty"), CommMessage("TellEmpty", {"Empty": 1.0}, 1), "B", 1, 4.1)
     r.bridge.on_presence(k.robot_token("B"), True)
     rows, static = r.read()
 
@@ -279,7 +280,16 @@ def test_bridge_shows_malformed_and_unknown_as_events_not_crashes(scenario, tmp_
     bad = [
         b"",
         b"\x93\x01\x02",  # msgpack, not a map
-        msgpack.packb({"v": 2, "t": "status", "src": "A", "seq": 1, "time": 0.0, "body": {}}),
+        msgpack.packb(
+            {
+                "v": PROTOCOL_VERSION + 1,
+                "t": "status",
+                "src": "A",
+                "seq": 1,
+                "time": 0.0,
+                "body": {},
+            }
+        ),
         encode(Clock(1.0, 1, 0), "world", 1, 0.0),  # well-formed, wrong type for the key
         encode(_status(), "B", 1, 0.0),  # B may not speak for A
         encode(_status(), "A", 2, 1e300),  # a time Rerun cannot represent
@@ -459,7 +469,9 @@ def test_view_logs_a_malformed_message_and_keeps_running(tmp_path, session_name,
     garbage = [
         b"",
         b"\xc1",  # never valid msgpack
-        msgpack.packb({"v": 1, "t": "status", "src": "A", "seq": 1, "time": 0.0, "body": {}}),
+        msgpack.packb(
+            {"v": PROTOCOL_VERSION, "t": "status", "src": "A", "seq": 1, "time": 0.0, "body": {}}
+        ),
         encode(Clock(1.0, 1, 0), "world", 1, 0.0),
     ]
     net = SessionConfig(session=session_name, connect=(endpoint,), multicast=False)
