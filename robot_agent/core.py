@@ -259,16 +259,6 @@ class RobotAgent:
             values = {body.feature: body.value}
         else:
             assert isinstance(body, CommMessage)
-            if body.episode < self.episode:  # told for an episode this robot has left
-                log.info(
-                    "robot %s: %s from %s told in episode %d, now %d: ignored",
-                    self.rid,
-                    body.action,
-                    mate,
-                    body.episode,
-                    self.episode,
-                )
-                return
             values = dict(body.values)
         unknown = [f for f in values if not self.assembler.accepts(mate, f)]
         if unknown:  # refuse the whole message: a state is never half updated
@@ -276,6 +266,16 @@ class RobotAgent:
                 "not a teammate" if mate not in self.teammates else f"unknown feature(s) {unknown}"
             )
             self.rejections.reject(key, f"from {mate}: {who}")
+            return
+        if isinstance(body, CommMessage) and body.episode < self.episode:  # an episode left
+            log.info(
+                "robot %s: %s from %s was told in episode %d, this is %d: ignored",
+                self.rid,
+                body.action,
+                mate,
+                body.episode,
+                self.episode,
+            )
             return
         told_in = body.episode if isinstance(body, CommMessage) else None
         self.assembler.receive(mate, values, told_in=told_in)
