@@ -46,6 +46,7 @@ HEARTBEAT = 1.0  # sim seconds between status messages when nothing changes
 MAX_COMM_CHAIN = 3  # communication actions in a row before the robot waits for a new reading
 RECENT_STATES = 64  # states kept by time, to record a demonstration with the one it answered
 POLICY_WAIT = 2.0  # wall seconds a decision may wait for the policy that includes a new demo
+RUN_ID_STRIDE = 10**9  # decision and request ids of the store's run r start at (r-1)*stride+1
 
 
 class Mode(StrEnum):
@@ -125,8 +126,9 @@ class RobotAgent:
         self._unsure_since: float | None = None
         self._recent_states: deque[tuple[float, tuple[float, ...]]] = deque(maxlen=RECENT_STATES)
         self.last_action = ""
-        self._decision_seq = 0
-        self._request_seq = 0
+        first_id = (store.begin_run() - 1) * RUN_ID_STRIDE  # ids never repeat across restarts
+        self._decision_seq = first_id
+        self._request_seq = first_id
         self.request: OpenRequest | None = None
         self.acting: ActionCommand | None = None
         self._acting_done_at = -math.inf

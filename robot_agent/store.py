@@ -100,6 +100,21 @@ class DemoStore:
             raise StoreError(f"cannot store demonstration {demo_id}: {exc}") from exc
         return cur.rowcount == 1
 
+    def begin_run(self) -> int:
+        """Count one more run of the robot on this store and return it (1 when fresh).
+
+        A restarted robot numbers its decisions and requests above the last run's, so an
+        answer or a correction meant for one of the old ones never matches a new one."""
+        try:
+            self._db.execute(
+                "INSERT INTO meta VALUES ('runs', '1') ON CONFLICT(key)"
+                " DO UPDATE SET value = CAST(value AS INTEGER) + 1"
+            )
+            (value,) = self._db.execute("SELECT value FROM meta WHERE key = 'runs'").fetchone()
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot count the run in {self.path}: {exc}") from exc
+        return int(value)
+
     def __contains__(self, demo_id: str) -> bool:
         row = self._db.execute("SELECT 1 FROM demos WHERE demo_id = ?", (demo_id,)).fetchone()
         return row is not None

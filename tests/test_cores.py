@@ -98,6 +98,31 @@ def test_demonstration_is_recorded_with_the_newest_state_then_executed(lone):
     assert (cmd.action, cmd.mode) == ("Wait", "demonstrated")
 
 
+def test_a_restarted_robot_numbers_above_its_last_run(tmp_path):
+    """Decision and request ids continue above the last run's (the store counts runs),
+    so an answer meant for the old process's request never matches the new one's."""
+    sc = load_scenario(Path("deploy/scenarios/task1.toml"), data_dir=str(tmp_path))
+    first = memory_session(tmp_path, sc, with_hub=False)
+    try:
+        old = wait_request(first)
+        assert teach(first, "A", "Wait", "d1").stored
+        first.step(60)
+        last_old_decision = max(first.robots["A"].agent.history)
+    finally:
+        first.close()
+    again = memory_session(tmp_path, sc, with_hub=False)
+    try:
+        new = wait_request(again)
+        assert new.request_id > old.request_id
+        late = teach(again, "A", "Wait", "d-late", request_id=old.request_id)
+        assert not late.stored and "not open" in late.error
+        assert teach(again, "A", "Wait", "d2").stored
+        again.step(60)
+        assert min(again.robots["A"].agent.history) > last_old_decision
+    finally:
+        again.close()
+
+
 def test_stale_duplicate_and_unknown_demonstrations(lone):
     req = wait_request(lone)
     stale = teach(lone, "A", "Wait", "d0", request_id=req.request_id + 5)
