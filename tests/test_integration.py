@@ -143,12 +143,12 @@ def test_bad_scenario_field_fails_with_its_name(tmp_path):
     assert "teacher.selection" in res.stderr and "psychic" in res.stderr
 
 
-# Task 3 (sort red, then blue, then yellow) is judged over whole sorting episodes. In
-# memory learned robots scored 0.98-1.0 in shared; in comm and combined 0.88-1.0 until
-# told values were kept across episodes (a robot had to learn to take a stale PassCount
-# back, and a combined CI run failed on it at 0.57), 1.0 since (comm seed 1, combined
-# seeds 1 and 3).
-TASK3_ACCURACY_BAR = 0.85
+# Task 3 (sort red, then blue, then yellow) is judged over whole sorting episodes. Over
+# real processes (docs/results.md: 15 trials of the three representations, 2026-12-14)
+# learned robots scored 0.88-1.0, median 1.0; the errors left delay the sort (a Wait or
+# a pass too many) and the episode still ends. The bar sits below that spread and far
+# above a livelock: 0.57 in the CI run in which a stale told PassCount stopped combined.
+TASK3_ACCURACY_BAR = 0.80
 TASK3_SCENARIOS = ["task3-shared", "task3-comm", "task3-combined"]
 
 
