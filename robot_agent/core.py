@@ -350,7 +350,7 @@ class RobotAgent:
         for at, state in reversed(self._recent_states):
             if at <= time:
                 return state
-        return self._recent_states[0][1] if self._recent_states else tuple(self.state.tolist())
+        return self._recent_states[0][1]  # older than every state kept: the oldest one
 
     def _share_changes(self) -> None:
         for feature, value in self.assembler.shared_changes().items():
