@@ -275,6 +275,7 @@ class LearnerSpec:
     classifier: str = "svm"
     C: float = 1.0  # svm: inverse regularisation; larger fits sharper boundaries
     distance_multiplier: float = 3.0
+    max_confidence_threshold: float = 0.95  # no boundary threshold above it (learner.md)
     cv: int = 5
     random_state: int = 0
     fit_in: str = "process"  # "thread" saves a process per robot; see BackgroundLearner
@@ -294,6 +295,12 @@ class LearnerSpec:
             self.distance_multiplier > 0,
             "distance_multiplier",
             f"must be > 0, got {self.distance_multiplier}",
+        )
+        _require(
+            0.7 <= self.max_confidence_threshold <= 1.0,
+            "max_confidence_threshold",
+            f"must be in [0.7, 1] (0.7 is the default threshold), got "
+            f"{self.max_confidence_threshold}",
         )
         _require(self.cv >= 2, "cv", f"must be >= 2, got {self.cv}")
         _require(self.C > 0, "C", f"must be > 0, got {self.C}")

@@ -321,6 +321,7 @@ def boundary_thresholds(
     y_idx: NDArray[np.intp],
     classes: Sequence[str],
     default: float,
+    ceiling: float = 1.0,
 ) -> tuple[dict[tuple[str, str], float], dict[tuple[str, str], int]]:
     """Per-boundary confidence thresholds from out-of-fold probabilities, O(n·k).
 
@@ -328,7 +329,8 @@ def boundary_thresholds(
     the classifier got it wrong on the boundary between p and t. A boundary's threshold
     is the mean confidence (probability of p) of the points misclassified on it
     (Chernova & Veloso, HRI 2008; JAIR 2009), pooling a-taken-for-b and b-taken-for-a
-    since both cross the same boundary; ``default`` where there are none. Returns
+    since both cross the same boundary, and at most ``ceiling``; ``default`` where there
+    are none. Returns
     thresholds and error counts, each keyed by every ordered pair of classes (the
     (predicted, runner-up) pair of a decision looks its threshold up directly).
     """
@@ -345,7 +347,7 @@ def boundary_thresholds(
     for i in range(k):
         for j in range(i + 1, k):
             n = int(counts[i * k + j])
-            t = float(sums[i * k + j] / n) if n else default
+            t = min(float(sums[i * k + j] / n), ceiling) if n else default
             for pair in ((classes[i], classes[j]), (classes[j], classes[i])):
                 thresholds[pair] = t
                 errors[pair] = n
@@ -431,7 +433,11 @@ class CBALearner(BaseEstimator):
       points misclassified on it (see :func:`boundary_thresholds`). A boundary with no
       such point gets ``default_confidence_threshold`` = 0.7: above the 0.5 of a state
       midway between two actions and the ≈1/3 near a three-way boundary, below what a
-      calibrated classifier gives inside a cluster of a few examples.
+      calibrated classifier gives inside a cluster of a few examples. No threshold
+      exceeds ``max_confidence_threshold`` = 0.95: one mislabelled demonstration inside
+      another action's cluster is a cross-validation error at confidence ≈ 1.0 (a
+      Gaussian mixture's posteriors saturate), and a threshold of 1.0 can never be
+      exceeded, so the robot would ask about that cluster forever.
 
     Edge cases:
 
@@ -458,6 +464,7 @@ class CBALearner(BaseEstimator):
         classifier: str | Any = "svm",
         distance_multiplier: float = 3.0,
         default_confidence_threshold: float = 0.7,
+        max_confidence_threshold: float = 0.95,
         cv: int = 5,
         random_state: int | None = None,
         C: float = 1.0,
@@ -468,6 +475,7 @@ class CBALearner(BaseEstimator):
         self.classifier = classifier
         self.distance_multiplier = distance_multiplier
         self.default_confidence_threshold = default_confidence_threshold
+        self.max_confidence_threshold = max_confidence_threshold
         self.cv = cv
         self.random_state = random_state
         self.C = C
@@ -487,6 +495,12 @@ class CBALearner(BaseEstimator):
         t = self.default_confidence_threshold
         if not (isinstance(t, Real) and not isinstance(t, bool) and 0.0 <= t <= 1.0):
             raise ConfigError("default_confidence_threshold", f"must be in [0, 1], got {t!r}")
+        top = self.max_confidence_threshold
+        if not (isinstance(top, Real) and not isinstance(top, bool) and t <= top <= 1.0):
+            raise ConfigError(
+                "max_confidence_threshold",
+                f"must be in [default_confidence_threshold, 1] = [{t}, 1], got {top!r}",
+            )
         if not (isinstance(self.cv, int) and not isinstance(self.cv, bool) and self.cv >= 2):
             raise ConfigError("cv", f"must be an int >= 2, got {self.cv!r}")
         rs = self.random_state
@@ -581,7 +595,7 @@ class CBALearner(BaseEstimator):
             except Exception as exc:  # a user-supplied classifier may fail in any way
                 raise LearnerError(f"classifier failed to fit: {exc}") from exc
             self.confidence_thresholds_, self.boundary_errors_ = boundary_thresholds(
-                self.oof_proba_, y_idx, names, default
+                self.oof_proba_, y_idx, names, default, float(self.max_confidence_threshold)
             )
             proba = _fast_proba(self.classifier_, classes)
             table = tuple(

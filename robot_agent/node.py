@@ -65,6 +65,7 @@ def make_learner_factory(cfg: RobotConfig) -> Callable[[], CBALearner]:
         classifier=spec.classifier,
         C=spec.C,
         distance_multiplier=spec.distance_multiplier,
+        max_confidence_threshold=spec.max_confidence_threshold,
         cv=spec.cv,
         random_state=spec.random_state,
     )

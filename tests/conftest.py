@@ -14,8 +14,16 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 REPO = Path(__file__).resolve().parents[1]
+
+# CI runs the property tests on a fixed sequence of examples, so a run is repeatable and a
+# new counter-example is found by someone exploring, not by the landing check:
+# HYPOTHESIS_PROFILE=explore draws fresh examples (and prints how to reproduce a failure).
+settings.register_profile("ci", derandomize=True)
+settings.register_profile("explore", derandomize=False, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 def free_port() -> int:
@@ -32,6 +40,15 @@ def wait_until(cond: Callable[[], bool], timeout: float, interval: float = 0.05)
             return True
         time.sleep(interval)
     return cond()
+
+
+def exit_code(proc: subprocess.Popen, timeout: float) -> int | None:
+    """``proc``'s exit code, or None if it is still running after ``timeout`` seconds (so
+    ``assert exit_code(p, t) == 0, log`` shows the log instead of a bare TimeoutExpired)."""
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return None
 
 
 class Processes:

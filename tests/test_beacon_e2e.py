@@ -8,7 +8,7 @@ import sqlite3
 
 import pytest
 
-from tests.conftest import free_port
+from tests.conftest import exit_code, free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -31,7 +31,7 @@ def test_three_robots_learn_beacon_homing(tmp_path, session_name, processes, mod
         speed=10,
         timeout=900,
     )
-    assert up.wait(timeout=920) == 0, processes.log("up")
+    assert exit_code(up, 920) == 0, processes.log("up")
     summary = json.loads((data / "summary.json").read_text())
     assert summary["phase"] == "done", summary
     for rid, r in summary["robots"].items():

@@ -18,7 +18,7 @@ from protocol.messages import DemoAck, Status, decode
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
 from robot_agent.node import RobotConfig, make_learner_factory
-from tests.conftest import free_port, wait_until
+from tests.conftest import exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -129,7 +129,7 @@ def test_sigkill_mid_learning_loses_nothing_and_resumes_the_same_policy(
         assert assert_same_decisions(after, policy, size) >= 1
 
         # Learning goes on to completion; nothing acknowledged is ever lost.
-        assert hub.wait(timeout=400) == 0, processes.log("hub")
+        assert exit_code(hub, 400) == 0, processes.log("hub")
         with rec.lock:
             acked_all = list(rec.acked["A"])
     summary = json.loads((tmp_path / "s.json").read_text())

@@ -44,7 +44,7 @@ from protocol.messages import (
 )
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
-from tests.conftest import REPO, Processes, free_port, wait_until
+from tests.conftest import REPO, Processes, exit_code, free_port, wait_until
 from tests.test_durability import assert_same_decisions, offline_policy
 
 pytestmark = pytest.mark.integration
@@ -385,7 +385,7 @@ def test_killed_robot_is_restarted_and_resumes_from_its_database(tmp_path, sessi
         )
         assert assert_same_decisions(after(), policy, size) >= 1
 
-        assert proc.wait(timeout=400) == 0, processes.log("up")
+        assert exit_code(proc, 400) == 0, processes.log("up")
     finally:
         probe.close()
     out = processes.log("up")
@@ -408,7 +408,7 @@ def test_launcher_gives_up_after_max_restarts(tmp_path, session_name, processes)
     until(lambda: "restarted robot-B" in processes.log("up"), 60, "a restart", logs.up)
     until(lambda: child(proc, "robot-B") is not None, 60, "robot B again", logs.up)
     sigkill(child(proc, "robot-B"))
-    assert proc.wait(timeout=60) == 1, processes.log("up")
+    assert exit_code(proc, 60) == 1, processes.log("up")
     assert (
         "robot-B killed by SIGKILL: giving up after 1 restart(s) (--max-restarts 1)"
         in processes.log("up")
@@ -495,7 +495,7 @@ def test_killed_hub_is_restarted_and_recovers_the_pending_requests(
             "the second restart",
             logs.up,
         )
-        assert proc.wait(timeout=400) == 0, processes.log("up")
+        assert exit_code(proc, 400) == 0, processes.log("up")
     finally:
         probe.close()
     assert "restarted robot" not in processes.log("up")
@@ -573,7 +573,7 @@ def test_killed_world_pauses_the_robots_and_resumes_its_clock(tmp_path, session_
                     "the abandon",
                     robot_log,
                 )
-        assert proc.wait(timeout=400) == 0, processes.log("up")
+        assert exit_code(proc, 400) == 0, processes.log("up")
     finally:
         probe.close()
     assert "restarted robot" not in processes.log("up")
@@ -637,7 +637,7 @@ def test_router_restart_every_process_reconnects(tmp_path, session_name, process
             "status through the new router",
             logs.up,
         )
-        assert proc.wait(timeout=400) == 0, processes.log("up")
+        assert exit_code(proc, 400) == 0, processes.log("up")
     finally:
         probe.close()
     assert "restarted robot" not in processes.log("up")
@@ -865,7 +865,7 @@ def test_partitioned_robot_waits_and_rejoins(tmp_path, session_name):
         first = rec("status", "A", restored_at)[0]
         assert first["n_demos"] + first["n_corrections"] == len(stored_at_cut), first
 
-        assert hub.wait(timeout=400) == 0, log("hub")()
+        assert exit_code(hub, 400) == 0, log("hub")()
         assert robot_a.poll() is None, "A died"
         for name in ("robot-A", "robot-B", "hub", "world", "router"):
             assert "Traceback" not in log(name)(), log(name)()

@@ -51,7 +51,7 @@ from protocol.messages import (
 )
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
-from tests.conftest import REPO, free_port, wait_until
+from tests.conftest import REPO, exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -407,7 +407,7 @@ def test_fuzz_every_key_while_a_session_learns(tmp_path, session_name, processes
         summary_file = data / "summary.json"
         assert not summary_file.exists(), "the session ended before every message was sent"
         print(f"sent in {took:.1f} s while the session ran")
-        assert up.wait(timeout=420) == 0, processes.log("up")
+        assert exit_code(up, 420) == 0, processes.log("up")
         for pub in pubs.values():
             pub.undeclare()
     summary = json.loads(summary_file.read_text())

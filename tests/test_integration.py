@@ -15,7 +15,7 @@ from protocol.keys import Keys
 from protocol.messages import PROTOCOL_VERSION, Clock, encode
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
-from tests.conftest import REPO, free_port, wait_until
+from tests.conftest import REPO, exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -77,7 +77,7 @@ def test_up_learns_task1_and_survives_malformed_messages(tmp_path, session_name,
                 pub.put(payload)
             pub.undeclare()
         probe.put(keys.root + "/robot/A/bogus", b"x")  # nobody subscribes: nothing to count
-        assert up.wait(timeout=420) == 0, processes.log("up")
+        assert exit_code(up, 420) == 0, processes.log("up")
     summary = json.loads((data / "summary.json").read_text())
     _assert_learned(summary)
     n = len(_garbage())
@@ -119,7 +119,7 @@ def test_processes_started_by_hand_find_each_other(tmp_path, session_name, proce
         "hub", "hub", str(scenario), *common, *net, "--summary", str(summary_path)
     )
     processes.start("world", "world", str(scenario), *common, *net)
-    assert hub.wait(timeout=400) == 0, processes.log("hub")
+    assert exit_code(hub, 400) == 0, processes.log("hub")
     summary = json.loads(summary_path.read_text())
     _assert_learned(summary)
     hub_log = processes.log("hub")
@@ -176,7 +176,7 @@ def test_collaboration_tasks_learn_over_real_processes(
         port=free_port(),
         timeout=900,
     )
-    assert up.wait(timeout=920) == 0, processes.log("up")
+    assert exit_code(up, 920) == 0, processes.log("up")
     summary = json.loads((data / "summary.json").read_text())
     _assert_learned(summary, accuracy_bar)
     for rid, r in summary["robots"].items():

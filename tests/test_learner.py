@@ -7,7 +7,7 @@ import pickle
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from sklearn.base import clone
 from sklearn.linear_model import LogisticRegression
@@ -51,6 +51,11 @@ separated_centres = st.integers(2, 4).flatmap(
 @pytest.mark.parametrize("kind", CLASSIFIERS)
 @SLOW
 @given(centres=separated_centres, seed=st.integers(0, 2**16))
+# found in CI: the GMM's confidence at a1 was 0.99990 against a threshold of 0.99995
+# (saturated posteriors), before thresholds were capped at max_confidence_threshold
+@example(
+    centres=[(0.0, 0.0, 0.0), (37.0, 0.0, 75.0), (-95.0, 0.0, 0.0), (22.0, -1.0, 86.0)], seed=1
+)
 def test_confident_near_well_separated_data(kind: str, centres: list, seed: int) -> None:
     X, y = clusters(np.array(centres), per=15, noise=1.0, seed=seed)
     learner = CBALearner(kind, random_state=seed).fit(X, y)
@@ -158,6 +163,30 @@ def test_duplicate_states_with_different_labels_make_the_robot_ask(kind: str) ->
     assert d.confidence < 0.6
 
 
+def test_one_mislabelled_demonstration_does_not_make_the_robot_ask_forever() -> None:
+    """Task 1 as recorded in a failed run: Wait at the empty reading (exactly 0, 0, 0),
+    SortLeft at blue readings, and one Wait recorded with a blue reading (the ball
+    arrived while the teacher answered). Held out, that point is SortLeft at
+    confidence ≈ 1.0; as the mean of its boundary's errors that was a threshold no
+    confidence could exceed, and the robot asked at every blue ball."""
+    rng = np.random.default_rng(0)
+    blue = np.array([40.0, 70.0, 205.0]) + rng.normal(0.0, 12.0, (40, 3))
+    X = np.vstack([np.zeros((10, 3)), blue])
+    y = ["Wait"] * 10 + ["SortLeft"] * 39 + ["Wait"]
+    readings = np.array([40.0, 70.0, 205.0]) + rng.normal(0.0, 12.0, (50, 3))
+
+    def autonomous_share(learner: CBALearner) -> float:
+        decisions = [learner.decide(r) for r in readings]
+        assert all(d.action == "SortLeft" for d in decisions if d.autonomous)
+        return float(np.mean([d.autonomous for d in decisions]))
+
+    unbounded = CBALearner("gmm", max_confidence_threshold=1.0, random_state=0).fit(X, y)
+    assert unbounded.confidence_thresholds_[("SortLeft", "Wait")] > 0.999
+    bounded = CBALearner("gmm", random_state=0).fit(X, y)
+    assert bounded.confidence_thresholds_[("SortLeft", "Wait")] == 0.95
+    assert autonomous_share(unbounded) == 0.0 and autonomous_share(bounded) > 0.9
+
+
 @pytest.mark.parametrize("kind", CLASSIFIERS)
 def test_constant_features_are_safe_and_ignored_by_distance(kind: str) -> None:
     X, y = clusters(np.array([[0.0, 0], [10, 0]]), per=10, noise=1.0, seed=8)
@@ -218,6 +247,8 @@ def test_decide_before_fit_and_bad_states() -> None:
         ({"distance_multiplier": 0.0}, "distance_multiplier"),
         ({"distance_multiplier": float("inf")}, "distance_multiplier"),
         ({"default_confidence_threshold": 1.5}, "default_confidence_threshold"),
+        ({"max_confidence_threshold": 1.01}, "max_confidence_threshold"),
+        ({"max_confidence_threshold": 0.6}, "max_confidence_threshold"),  # < the default
         ({"cv": 1}, "cv"),
         ({"cv": True}, "cv"),
         ({"random_state": "seed"}, "random_state"),
@@ -241,6 +272,7 @@ def test_get_params_set_params_round_trip() -> None:
         "classifier": "gmm",
         "distance_multiplier": 2.5,
         "default_confidence_threshold": 0.8,
+        "max_confidence_threshold": 0.9,
         "cv": 3,
         "random_state": 42,
         "C": 10.0,
@@ -344,20 +376,21 @@ def test_fit_never_crashes_on_tiny_datasets(kind: str, points: list, labels: lis
         )
     ),
     seed=st.integers(0, 100),
+    ceiling=st.sampled_from([1.0, 0.9, 0.6]),
 )
-def test_boundary_thresholds_match_a_direct_count(proba: list, seed: int) -> None:
+def test_boundary_thresholds_match_a_direct_count(proba: list, seed: int, ceiling: float) -> None:
     P = np.array(proba)
     P /= P.sum(axis=1, keepdims=True)
     y = np.random.default_rng(seed).integers(0, 3, len(P))
     names = ("a", "b", "c")
-    thresholds, errors = boundary_thresholds(P, y, names, default=0.5)
+    thresholds, errors = boundary_thresholds(P, y, names, default=0.5, ceiling=ceiling)
     for i in range(3):
         for j in range(3):
             if i == j:
                 continue
             confs = [P[r].max() for r in range(len(P)) if {int(P[r].argmax()), int(y[r])} == {i, j}]
             assert errors[(names[i], names[j])] == len(confs)
-            expected = float(np.mean(confs)) if confs else 0.5
+            expected = min(float(np.mean(confs)), ceiling) if confs else 0.5
             assert thresholds[(names[i], names[j])] == pytest.approx(expected)
 
 

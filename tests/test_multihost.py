@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from rerun.chunk import RrdReader
 
-from tests.conftest import REPO, wait_until
+from tests.conftest import REPO, exit_code, wait_until
 from tests.netns import Host, Lab
 
 pytestmark = pytest.mark.integration
@@ -47,6 +47,13 @@ class Fleet:
     def log(self, name: str) -> str:
         path = self.logs / f"{name}.log"
         return path.read_text(errors="replace") if path.exists() else ""
+
+    def tails(self, lines: int = 12) -> str:
+        """The end of every process's log: what a failure needs to be understood."""
+        return "\n".join(
+            f"--- {path.stem}\n" + "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+            for path in sorted(self.logs.glob("*.log"))
+        )
 
     def start(self, name: str, host: Host, *args: str) -> subprocess.Popen:
         proc = host.popen(name, str(FLEXMLFD), *args, log=self.logs / f"{name}.log", cwd=REPO)
@@ -99,14 +106,14 @@ def _run_task1(fleet: Fleet, hosts: dict[str, Host], routers: dict[str, str]) ->
     )
     fleet.client("world", hosts["world"], "world", routers["world"])
     assert wait_until(lambda: "running at speed" in fleet.log("world"), 90), fleet.log("world")
-    assert hub.wait(timeout=400) == 0, fleet.log("hub")
+    assert exit_code(hub, 400) == 0, fleet.tails()
     summary = json.loads(summary_path.read_text())
     _assert_task1_learned(summary)
     hub_log = fleet.log("hub")
     assert "robot A online" in hub_log and "robot B online" in hub_log, hub_log
 
     view.send_signal(signal.SIGINT)  # the bridge closes its recording
-    assert view.wait(timeout=30) == 0, fleet.log("view")
+    assert exit_code(view, 30) == 0, fleet.log("view")
     assert "Traceback" not in fleet.log("view")
     assert rrd.stat().st_size > 10_000
     res = subprocess.run(

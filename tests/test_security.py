@@ -30,7 +30,7 @@ from deploy.launcher import wait_for_port
 from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import Demonstration, decode, encode
-from tests.conftest import REPO, free_port, wait_until
+from tests.conftest import REPO, exit_code, free_port, wait_until
 
 TASK1 = REPO / "deploy/scenarios/task1.toml"
 MAKE_CERTS = REPO / "deploy/zenoh/make-certs.sh"
@@ -473,7 +473,7 @@ def test_task1_learns_over_tls_with_access_control(tmp_path, certs, session_name
         attacker.start()
         try:
             processes.start("world", "world", str(TASK1), *common, *net("world"))
-            assert hub.wait(timeout=400) == 0, processes.log("hub")
+            assert exit_code(hub, 400) == 0, processes.log("hub")
         finally:
             stop.set()
             attacker.join(10)

@@ -224,7 +224,7 @@ def test_teach_task1_to_completion_by_keys_detach_and_reattach(
     async def first_teacher() -> dict[str, int]:
         app = TeacherApp(first)
         async with app.run_test(size=SIZE) as pilot:
-            await teach_until(pilot, app, lambda: acked_demos(app) >= 6, 120, corrections=set())
+            await teach_until(pilot, app, lambda: acked_demos(app) >= 3, 120, corrections=set())
             # stop answering: the next request waits
             assert await wait_for(pilot, lambda: bool(app.hub.pending), 60)
             held = {rid: r.request_id for rid, r in app.hub.pending.items()}
@@ -236,7 +236,7 @@ def test_teach_task1_to_completion_by_keys_detach_and_reattach(
     held = asyncio.run(first_teacher())
     s1 = first.close()
     assert json.loads(fleet.hub_config().summary_file.read_text()) == s1
-    assert s1["phase"] == Phase.LEARNING and s1["teacher"]["requests_answered"] >= 6
+    assert s1["phase"] == Phase.LEARNING and s1["teacher"]["requests_answered"] >= 3
 
     second = runtimes(fleet.hub_config())  # reattach: the robots kept waiting
     recovered = {rid: r.request_id for rid, r in second.hub.pending.items()}

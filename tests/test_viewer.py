@@ -39,7 +39,7 @@ from protocol.messages import (
 )
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
-from tests.conftest import REPO, free_port, wait_until
+from tests.conftest import REPO, exit_code, free_port, wait_until
 from world_sim.ballsort import BallSortParams, BallSortWorld
 
 TASK1 = REPO / "deploy/scenarios/task1.toml"
@@ -369,9 +369,9 @@ def test_view_attaches_to_a_running_session_and_records_it(tmp_path, session_nam
         str(rrd),
     )
     assert wait_until(lambda: "viewer attached" in processes.log("view"), 30), processes.log("view")
-    assert up.wait(timeout=150) == 0, processes.log("up")
+    assert exit_code(up, 150) == 0, processes.log("up")
     view.send_signal(signal.SIGINT)
-    assert view.wait(timeout=30) == 0, processes.log("view")
+    assert exit_code(view, 30) == 0, processes.log("view")
     view_log = processes.log("view")
     assert "Traceback" not in view_log, view_log
     _verify(rrd)
@@ -487,7 +487,7 @@ def test_view_logs_a_malformed_message_and_keeps_running(tmp_path, session_name,
         assert wait_until(lambda: "first message on robot/A/status" in processes.log("view"), 20)
         pub.undeclare()
     view.send_signal(signal.SIGINT)
-    assert view.wait(timeout=30) == 0, processes.log("view")
+    assert exit_code(view, 30) == 0, processes.log("view")
     _verify(rrd)
     rows, _ = read_rrd(rrd)
     rejected = [e for e in texts(rows, "/log/events") if e.startswith("rejected message")]
