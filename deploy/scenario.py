@@ -275,7 +275,7 @@ class LearnerSpec:
     classifier: str = "svm"
     C: float = 1.0  # svm: inverse regularisation; larger fits sharper boundaries
     distance_multiplier: float = 3.0
-    max_confidence_threshold: float = 0.95  # no boundary threshold above it (learner.md)
+    max_confidence_threshold: float = 0.95  # caps well-known actions' errors (learner.md)
     cv: int = 5
     random_state: int = 0
     fit_in: str = "process"  # "thread" saves a process per robot; see BackgroundLearner

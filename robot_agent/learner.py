@@ -322,6 +322,7 @@ def boundary_thresholds(
     classes: Sequence[str],
     default: float,
     ceiling: float = 1.0,
+    support: int = 0,
 ) -> tuple[dict[tuple[str, str], float], dict[tuple[str, str], int]]:
     """Per-boundary confidence thresholds from out-of-fold probabilities, O(n·k).
 
@@ -329,10 +330,12 @@ def boundary_thresholds(
     the classifier got it wrong on the boundary between p and t. A boundary's threshold
     is the mean confidence (probability of p) of the points misclassified on it
     (Chernova & Veloso, HRI 2008; JAIR 2009), pooling a-taken-for-b and b-taken-for-a
-    since both cross the same boundary, and at most ``ceiling``; ``default`` where there
-    are none. Returns
-    thresholds and error counts, each keyed by every ordered pair of classes (the
-    (predicted, runner-up) pair of a decision looks its threshold up directly).
+    since both cross the same boundary; ``default`` where there are none. An error whose
+    predicted action has at least ``support`` examples counts at most ``ceiling``: a
+    classifier that knows an action that well and is still sure of it against the label
+    has met a mislabelled point, not a boundary. Returns thresholds and error counts,
+    each keyed by every ordered pair of classes (the (predicted, runner-up) pair of a
+    decision looks its threshold up directly).
     """
     k = len(classes)
     predicted = proba.argmax(axis=1)
@@ -340,6 +343,8 @@ def boundary_thresholds(
     p, t = predicted[wrong], y_idx[wrong]
     key = np.minimum(p, t) * k + np.maximum(p, t)
     conf = proba[wrong, p]
+    known = np.bincount(y_idx, minlength=k)[p] >= support
+    conf = np.where(known, np.minimum(conf, ceiling), conf)
     sums = np.bincount(key, weights=conf, minlength=k * k)
     counts = np.bincount(key, minlength=k * k)
     thresholds: dict[tuple[str, str], float] = {}
@@ -347,7 +352,7 @@ def boundary_thresholds(
     for i in range(k):
         for j in range(i + 1, k):
             n = int(counts[i * k + j])
-            t = min(float(sums[i * k + j] / n), ceiling) if n else default
+            t = float(sums[i * k + j] / n) if n else default
             for pair in ((classes[i], classes[j]), (classes[j], classes[i])):
                 thresholds[pair] = t
                 errors[pair] = n
@@ -433,11 +438,14 @@ class CBALearner(BaseEstimator):
       points misclassified on it (see :func:`boundary_thresholds`). A boundary with no
       such point gets ``default_confidence_threshold`` = 0.7: above the 0.5 of a state
       midway between two actions and the ≈1/3 near a three-way boundary, below what a
-      calibrated classifier gives inside a cluster of a few examples. No threshold
-      exceeds ``max_confidence_threshold`` = 0.95: one mislabelled demonstration inside
-      another action's cluster is a cross-validation error at confidence ≈ 1.0 (a
+      calibrated classifier gives inside a cluster of a few examples. An error whose
+      predicted action has at least ``cv`` examples counts at most
+      ``max_confidence_threshold`` = 0.95: a mislabelled demonstration inside a
+      well-known action's cluster is predicted as that action at confidence ≈ 1.0 (a
       Gaussian mixture's posteriors saturate), and a threshold of 1.0 can never be
-      exceeded, so the robot would ask about that cluster forever.
+      exceeded, so the robot would ask about that cluster forever. An action with fewer
+      examples keeps its errors' full confidence: there an error means "too few
+      examples", and the robot should keep asking.
 
     Edge cases:
 
@@ -595,7 +603,12 @@ class CBALearner(BaseEstimator):
             except Exception as exc:  # a user-supplied classifier may fail in any way
                 raise LearnerError(f"classifier failed to fit: {exc}") from exc
             self.confidence_thresholds_, self.boundary_errors_ = boundary_thresholds(
-                self.oof_proba_, y_idx, names, default, float(self.max_confidence_threshold)
+                self.oof_proba_,
+                y_idx,
+                names,
+                default,
+                ceiling=float(self.max_confidence_threshold),
+                support=self.cv,
             )
             proba = _fast_proba(self.classifier_, classes)
             table = tuple(

@@ -185,6 +185,10 @@ def test_one_mislabelled_demonstration_does_not_make_the_robot_ask_forever() -> 
     bounded = CBALearner("gmm", random_state=0).fit(X, y)
     assert bounded.confidence_thresholds_[("SortLeft", "Wait")] == 0.95
     assert autonomous_share(unbounded) == 0.0 and autonomous_share(bounded) > 0.9
+    # With fewer SortLeft examples than folds the same error means "too few examples":
+    # it keeps its full confidence (the threshold is above the ceiling).
+    few = CBALearner("gmm", random_state=0).fit(np.vstack([X[:14], X[-1:]]), [*y[:14], "Wait"])
+    assert few.confidence_thresholds_[("SortLeft", "Wait")] > 0.95
 
 
 @pytest.mark.parametrize("kind", CLASSIFIERS)
@@ -377,20 +381,28 @@ def test_fit_never_crashes_on_tiny_datasets(kind: str, points: list, labels: lis
     ),
     seed=st.integers(0, 100),
     ceiling=st.sampled_from([1.0, 0.9, 0.6]),
+    support=st.integers(0, 12),
 )
-def test_boundary_thresholds_match_a_direct_count(proba: list, seed: int, ceiling: float) -> None:
+def test_boundary_thresholds_match_a_direct_count(
+    proba: list, seed: int, ceiling: float, support: int
+) -> None:
     P = np.array(proba)
     P /= P.sum(axis=1, keepdims=True)
     y = np.random.default_rng(seed).integers(0, 3, len(P))
     names = ("a", "b", "c")
-    thresholds, errors = boundary_thresholds(P, y, names, default=0.5, ceiling=ceiling)
+    thresholds, errors = boundary_thresholds(P, y, names, 0.5, ceiling, support)
+    examples = np.bincount(y, minlength=3)
     for i in range(3):
         for j in range(3):
             if i == j:
                 continue
-            confs = [P[r].max() for r in range(len(P)) if {int(P[r].argmax()), int(y[r])} == {i, j}]
+            confs = [
+                min(P[r].max(), ceiling) if examples[P[r].argmax()] >= support else P[r].max()
+                for r in range(len(P))
+                if {int(P[r].argmax()), int(y[r])} == {i, j}
+            ]
             assert errors[(names[i], names[j])] == len(confs)
-            expected = min(float(np.mean(confs)), ceiling) if confs else 0.5
+            expected = float(np.mean(confs)) if confs else 0.5
             assert thresholds[(names[i], names[j])] == pytest.approx(expected)
 
 
