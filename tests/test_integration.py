@@ -22,10 +22,10 @@ pytestmark = pytest.mark.integration
 TASK1 = "deploy/scenarios/task1.toml"
 EVAL_ACCURACY_BAR = 0.95  # autonomous accuracy against the oracle on fresh episodes
 # Task 2's pass-to-the-idle-teammate states are rare, so a robot that passed the learned
-# test still errs in about 3% of evaluation actions (in-memory sweep of seeds 1-6: 96-100%;
-# docs/results.md: 99.4% mean over 10 trials). With ~40 evaluation actions a 0.95 bar
-# fails about one run in eight by chance; 0.90 about one in two hundred.
-TASK2_ACCURACY_BAR = 0.90
+# test may still err in a few evaluation actions. Over real processes at 4fcae55 (40
+# robot-runs, docs/results.md) the scores were 0.88-1.0, median 1.0; a bar of 0.90 would
+# fail about one run in twenty. A livelock scores far lower (0.57 in Task 3, below).
+TASK2_ACCURACY_BAR = 0.85
 
 
 def _garbage() -> list[bytes]:
