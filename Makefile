@@ -15,11 +15,12 @@ $(STAMP): pyproject.toml requirements.lock
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/flexmlfd up deploy/scenarios/task1.toml
+	$(BIN)/flexmlfd up world_sim/tasks/ballsort/scenarios/task1.toml
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
 
 # System tools the tests drive: tmux (the terminal UI test), iproute2 and openssl (network
 # namespaces, TLS); installed with apt-get when missing (the tests need root anyway).
@@ -34,6 +35,7 @@ system-tools:
 test: $(STAMP) system-tools
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -m "not slow"
 	$(MAKE) test-slow
 

@@ -68,10 +68,10 @@ from scale_bench import (
     write_scenario,
 )
 
-from deploy.scenario import Scenario
 from protocol.errors import FlexmlfdError
 from protocol.keys import Keys
 from protocol.messages import ActionDone, Observation, encode
+from protocol.scenario import Scenario
 from protocol.transport import MemoryTransport
 from robot_agent.background import BackgroundLearner
 from robot_agent.core import RobotAgent

@@ -73,7 +73,6 @@ from _common import (
     write_json,
 )
 
-from deploy.scenario import Scenario, scenario_from_dict
 from protocol.channel import Outbox, Rejections
 from protocol.keys import Keys
 from protocol.messages import (
@@ -85,6 +84,7 @@ from protocol.messages import (
     Status,
     encode,
 )
+from protocol.scenario import Scenario, scenario_from_dict
 from protocol.transport import ZenohTransport
 
 RESULTS = RESULTS_DIR / "hub.json"
@@ -111,7 +111,7 @@ def make_scenario(n: int, session: str, data_dir: str) -> Scenario:
             "robots": [{"id": rid, **robot} for rid in robot_ids(n)],
             "teacher": {
                 "kind": "scripted",
-                "oracle": "teacher_hub.oracles:ballsort_task1",
+                "oracle": "world_sim.tasks.ballsort.oracles:task1",
                 "selection": "random",
             },
             "stop": {"max_sim_time": 1e9},

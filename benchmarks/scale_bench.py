@@ -4,11 +4,11 @@ For each robot count N a whole session runs as separate OS processes, as ``flexm
 starts them: the project's router (``flexmlfd router``, ``tcp/127.0.0.1:<port>``,
 multicast off), the world (``flexmlfd world``, kind beacon) and N robots (``flexmlfd
 robot``), all zenoh clients of the router (``--zenoh-mode``), from a per-N variant of
-deploy/scenarios/beacon3.toml (``count = N``, speed 1.0, learners with ``fit_in =
+world_sim/tasks/beacon/scenarios/beacon3.toml (``count = N``, speed 1.0, learners with ``fit_in =
 "thread"``, episodes of ``EPISODE_TIMEOUT`` = 30 s instead of 120 s, no hub). Before a
 robot starts, its SQLite store is filled with demonstrations (``DemoStore.add``): states
 from the beacon world run in this process with N robots driven by the oracle
-(``teacher_hub.beacon_oracle:beacon_homing``, with a few random actions for variety),
+(``world_sim.tasks.beacon.oracle:beacon_homing``, with a few random actions for variety),
 each labelled by the oracle (see ``choose_demos`` for how the samples are chosen). A
 robot reloads them at start and fits (``RobotAgent._restore``),
 so it decides on its own; one that is not confident opens a request and, with no hub,
@@ -187,13 +187,13 @@ from _common import (  # noqa: E402
     write_json,
 )
 
-from deploy.scenario import Scenario, load_scenario  # noqa: E402
 from protocol.errors import FlexmlfdError  # noqa: E402
 from protocol.messages import Request, Status  # noqa: E402
+from protocol.scenario import Scenario, load_scenario  # noqa: E402
 from robot_agent.node import RobotConfig, make_learner_factory  # noqa: E402
 from robot_agent.store import DemoStore  # noqa: E402
-from teacher_hub.beacon_oracle import beacon_homing  # noqa: E402
-from world_sim.beacon import ACTIONS, BEACON_IDS, BeaconParams, BeaconWorld  # noqa: E402
+from world_sim.tasks.beacon.oracle import beacon_homing  # noqa: E402
+from world_sim.tasks.beacon.world import ACTIONS, BEACON_IDS, BeaconParams, BeaconWorld  # noqa: E402
 
 RESULTS = RESULTS_DIR / "scale.json"
 PLOT = REPO / "docs" / "img" / "performance_scale.png"

@@ -39,7 +39,6 @@ from rich.table import Table
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from deploy.scenario import load_scenario  # noqa: E402
 from deploy.viewer import ViewerBridge  # noqa: E402
 from protocol.keys import Keys  # noqa: E402
 from protocol.messages import (  # noqa: E402
@@ -55,9 +54,10 @@ from protocol.messages import (  # noqa: E402
     decode,
     encode,
 )
+from protocol.scenario import load_scenario  # noqa: E402
 from protocol.session import SessionConfig  # noqa: E402
 from protocol.transport import ZenohTransport  # noqa: E402
-from world_sim.ballsort import BallSortParams, BallSortWorld  # noqa: E402
+from world_sim.tasks.ballsort.world import BallSortParams, BallSortWorld  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results" / "viewer.json"
 SCENARIO = REPO / "deploy" / "scenarios" / "task1.toml"

@@ -406,7 +406,7 @@ def fleet_from_scenario(
     hub_ids: Sequence[str] = ("hub",),
     routers: Sequence[str] = ("router",),
 ) -> Fleet:
-    from deploy.scenario import load_scenario
+    from protocol.scenario import load_scenario
 
     sc = load_scenario(scenario, session=session)
     return Fleet(sc.session, sc.robot_ids, tuple(hub_ids), tuple(routers))

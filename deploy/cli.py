@@ -12,14 +12,16 @@ from pathlib import Path
 
 from deploy.acl import add_arguments as add_acl_arguments
 from deploy.acl import run_cli as acl_cli
-from deploy.scenario import Scenario, load_scenario
 from protocol.errors import FlexmlfdError
 from protocol.runtime import setup_logging, stop_on_signals
+from protocol.scenario import Scenario, load_scenario
 from protocol.session import SessionConfig, add_session_arguments, session_from_args
 
 
 def _scenario_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="scenario file (TOML), e.g. deploy/scenarios/task1.toml")
+    p.add_argument(
+        "scenario", help="scenario file (TOML), e.g. world_sim/tasks/ballsort/scenarios/task1.toml"
+    )
     g = p.add_argument_group("scenario overrides (the launcher passes the same to every process)")
     g.add_argument(
         "--session",
@@ -103,11 +105,14 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
 def cmd_hub(args: argparse.Namespace) -> int:
     from deploy.report import print_summary
-    from teacher_hub.node import HubConfig, run
+    from teacher_hub.node import HubConfig
+    from teacher_hub.node import run as run_headless
+    from teacher_hub.tui import run_tui
 
     sc = scenario_from_args(args)
     teacher = args.teacher or ""
-    if (teacher or sc.teacher.kind) == "tui":
+    with_ui = (teacher or sc.teacher.kind) == "tui"
+    if with_ui:
         # the terminal belongs to the UI: the log goes to a file
         log_file = Path(args.log_file or sc.data_path / "logs" / f"hub-{args.id}.log")
         log_file.parent.mkdir(parents=True, exist_ok=True)
@@ -127,7 +132,7 @@ def cmd_hub(args: argparse.Namespace) -> int:
         exit_when_done=not args.no_exit,
         teacher=teacher,
     )
-    summary = run(cfg, stop_on_signals())
+    summary = (run_tui if with_ui else run_headless)(cfg, stop_on_signals())
     if not args.quiet:
         print_summary(summary)
     return 0
@@ -418,7 +423,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="MODE=FILE",
-        help="start that mode's cells from FILE, e.g. common=deploy/scenarios/beacon3-common.toml",
+        help="start that mode's cells from FILE, e.g."
+        " common=world_sim/tasks/beacon/scenarios/beacon3-common.toml",
     )
     p.add_argument(
         "--max-sim-time", type=float, default=0.0, help="stop every trial there (a fixed budget)"

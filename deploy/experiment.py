@@ -25,8 +25,8 @@ from typing import Any
 import psutil
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from deploy.scenario import load_scenario
 from protocol.errors import ConfigError
+from protocol.scenario import load_scenario
 
 
 @dataclass(frozen=True)

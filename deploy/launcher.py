@@ -30,10 +30,10 @@ from pathlib import Path
 
 from deploy.figures import plot_confidence
 from deploy.report import print_summary, progress_table
-from deploy.scenario import Scenario
 from protocol.errors import ConfigError, FlexmlfdError
 from protocol.keys import KeyKind, Keys
 from protocol.messages import Status, TeacherStatus, decode
+from protocol.scenario import Scenario
 from protocol.transport import ZenohTransport
 
 log = logging.getLogger(__name__)

@@ -7,8 +7,8 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from deploy.scenario import Scenario
 from protocol.messages import Status, TeacherStatus
+from protocol.scenario import Scenario
 
 
 def _pct(x: float | None) -> str:

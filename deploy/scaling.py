@@ -25,8 +25,8 @@ import tomli_w
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from deploy.experiment import ExperimentConfig, run_trial
-from deploy.scenario import SELECTIONS, scenario_from_dict
 from protocol.errors import ConfigError
+from protocol.scenario import SELECTIONS, scenario_from_dict
 
 MODES = ("synchronous", "offset", "common")
 METRICS = (  # (key, label) of each per-trial figure, in table and plot order

@@ -31,11 +31,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from deploy.scenario import Scenario
 from protocol.channel import Rejections
 from protocol.errors import ConfigError, ProtocolError
 from protocol.keys import KeyKind, Keys, ParsedKey, check_id
@@ -57,8 +55,10 @@ from protocol.messages import (
     WorldSnapshot,
     decode,
 )
+from protocol.scenario import Scenario
 from protocol.session import SessionConfig
 from protocol.transport import Inbox, ZenohTransport
+from world_sim.world import Drawing, drawing_class
 
 log = logging.getLogger(__name__)
 
@@ -96,17 +96,6 @@ DELIVERY_TYPES = ("status", "act", "request", "ack", "shared", "comm")
 #: Keys only the world publishes.
 WORLD_SENT = frozenset({KeyKind.OBS, KeyKind.ACT_DONE, KeyKind.CLOCK, KeyKind.SNAPSHOT})
 
-BALL_COLOURS = {
-    "red": (220, 50, 47),
-    "yellow": (232, 196, 32),
-    "blue": (38, 100, 220),
-}
-UNKNOWN_COLOUR = (160, 160, 160)
-BEACON_COLOURS = {**BALL_COLOURS, "green": (60, 170, 75)}
-NO_BEACON_COLOUR = (110, 110, 125)  # a robot not at any beacon
-ZONE_SEGMENTS = 48  # a beacon's "at" circle is drawn as a polygon with this many sides
-RAMP_COLOUR = (200, 200, 200)
-BIN_COLOUR = (150, 150, 170)
 SERIES = {
     "value": (70, 150, 255),
     "threshold": (255, 120, 60),
@@ -211,14 +200,18 @@ class ViewerConfig:
 
 
 def world_bounds(scenario: Scenario) -> rrb.VisualBounds2D | None:
-    """The 2D view's initial extent for worlds the bridge knows (None: fit the data)."""
-    if scenario.world.kind != "ballsort":
+    """The 2D view's initial extent from the task's drawing (None: fit the data)."""
+    drawing = task_drawing(scenario)
+    extent = drawing.bounds() if drawing is not None else None
+    if extent is None:
         return None
-    from world_sim import ballsort as bs
+    return rrb.VisualBounds2D(x_range=extent[0], y_range=extent[1])
 
-    right = (len(scenario.robot_ids) - 1) * bs.STATION_SPACING + bs.RAMP_LENGTH
-    top = bs.RAMP_LOW_Y + bs.RAMP_LENGTH * math.sin(bs.RAMP_SLOPE) + 0.2
-    return rrb.VisualBounds2D(x_range=(-0.45, right + 0.4), y_range=(-top, -0.12))
+
+def task_drawing(scenario: Scenario) -> Drawing | None:
+    """The scenario's task drawing, or None when the task has none (shown as text)."""
+    cls = drawing_class(scenario.world.kind)
+    return None if cls is None else cls(scenario.robot_ids, scenario.world.params)
 
 
 def build_blueprint(
@@ -356,24 +349,6 @@ class _HubView:
     serving: str = ""
 
 
-_PACKED = {
-    name: (r << 24) | (g << 16) | (b << 8) | 0xFF for name, (r, g, b) in BALL_COLOURS.items()
-}
-_PACKED_UNKNOWN = (
-    (UNKNOWN_COLOUR[0] << 24) | (UNKNOWN_COLOUR[1] << 16) | (UNKNOWN_COLOUR[2] << 8) | 0xFF
-)
-
-
-def _packed(name: Any) -> int:
-    """0xRRGGBBAA of a ball colour name (numpy arrays of these log fastest)."""
-    return _PACKED.get(name, _PACKED_UNKNOWN) if isinstance(name, str) else _PACKED_UNKNOWN
-
-
-def _xy(p: Any) -> tuple[float, float]:
-    """A world point (y up) in the 2D view's coordinates (y down)."""
-    return (float(p[0]), -float(p[1]))
-
-
 class ViewerBridge:
     """Decodes samples of one session and logs them to a Rerun recording stream.
 
@@ -410,6 +385,7 @@ class ViewerBridge:
         self._seen_valid: set[str] = set()
         self._last: dict[str, Any] = {}  # entity -> what was logged there last (see _changed)
         self._unknown_worlds: set[str] = set()
+        self._drawing = task_drawing(scenario)
         self._episode = -1
         self._announced = False
         self._early_presence: list[tuple[str, bool]] = []  # before any time was known
@@ -764,11 +740,8 @@ class ViewerBridge:
 
     # -- the world ----------------------------------------------------------------------------
     def _on_snapshot(self, snap: WorldSnapshot) -> None:
-        if snap.world == "ballsort":
-            self._draw_ballsort(snap)
-            return
-        if snap.world == "beacon":
-            self._draw_beacon(snap)
+        if self._drawing is not None and snap.world == self.scenario.world.kind:
+            self._drawing.draw(snap.data, snap.episode, self.rec, self._changed)
             return
         if snap.world not in self._unknown_worlds:
             self._unknown_worlds.add(snap.world)
@@ -791,163 +764,6 @@ class ViewerBridge:
             return False
         self._last[entity] = signature
         return True
-
-    def _draw_ballsort(self, snap: WorldSnapshot) -> None:
-        """Ramps, bins and robots are logged when they change, the balls every time."""
-        data = snap.data
-        rec = self.rec
-        stations = data["stations"]
-        radius = float(data.get("ball_radius", 0.03))
-        w, h = 3.3 * radius, 9 * radius
-        geometry = [(s["ramp"], s["bin_positions"]) for s in stations]
-        if self._changed("world/ramps", geometry):
-            bins = [
-                [_xy((x - w, y + h)), _xy((x - w, y)), _xy((x + w, y)), _xy((x + w, y + h))]
-                for s in stations
-                for x, y in (map(float, pos) for pos in s["bin_positions"].values())
-            ]
-            ramps = [[_xy(p) for p in s["ramp"]] for s in stations]
-            rec.log("world/ramps", rr.LineStrips2D(ramps, colors=RAMP_COLOUR, radii=0.006))
-            rec.log("world/bins", rr.LineStrips2D(bins, colors=BIN_COLOUR, radii=0.004))
-        labels = [
-            " ".join(f"{c[0]}{n}" for c, n in s["bins"].get(side, {}).items())
-            for s in stations
-            for side in s["bin_positions"]
-        ]
-        if self._changed("world/bins/counts", (geometry, labels)):
-            centres = [
-                _xy((float(pos[0]), float(pos[1]) - radius))
-                for s in stations
-                for pos in s["bin_positions"].values()
-            ]
-            rec.log(
-                "world/bins/counts",
-                rr.Points2D(
-                    centres, radii=0.001, labels=labels, colors=BIN_COLOUR, show_labels=True
-                ),
-            )
-        robots = [
-            (
-                f"{s['robot_id']}: {s.get('action') or 'idle'}"
-                + (" (left)" if s.get("left") else ""),
-                bool(s.get("busy")),
-                tuple(s["head_slot"]),
-            )
-            for s in stations
-        ]
-        if self._changed("world/stations", robots):
-            rec.log(
-                "world/stations",
-                rr.Points2D(  # the robot stands beside its stopper
-                    [_xy((slot[0] + 5 * radius, slot[1])) for _, _, slot in robots],
-                    radii=radius * 1.6,
-                    colors=[(120, 120, 135) if busy else (80, 80, 90) for _, busy, _ in robots],
-                    labels=[label for label, _, _ in robots],
-                    show_labels=True,
-                    draw_order=1.0,
-                ),
-            )
-        balls = data.get("balls", [])
-        positions = np.array([(b["x"], -b["y"]) for b in balls], dtype=np.float32).reshape(-1, 2)
-        colours = np.array([_packed(b.get("colour")) for b in balls], dtype=np.uint32)
-        rec.log("world/balls", rr.Points2D(positions, radii=radius, colors=colours, draw_order=2.0))
-        on_ramp = sum(b.get("where") == "ramp" for b in balls)
-        binned = sum(b.get("where") == "bin" for b in balls)
-        if self._changed("world/info", (snap.episode, len(balls), on_ramp, binned)):
-            rec.log(
-                "world/info",
-                rr.TextDocument(
-                    f"episode {snap.episode} · {len(balls)} balls: "
-                    f"{on_ramp} on ramps, {binned} in bins"
-                ),
-            )
-
-    def _draw_beacon(self, snap: WorldSnapshot) -> None:
-        """Beacon homing from above: the arena and the beacons with their "at" circles are
-        logged when they change, the robots (a disc in the colour of the beacon it is at,
-        and a heading line) every time."""
-        data = snap.data
-        rec = self.rec
-        (x0, y0), (x1, y1) = (map(float, data["arena"][k]) for k in ("min", "max"))
-        beacons = data["beacons"]
-        colour_of = {int(b["id"]): BEACON_COLOURS.get(b["colour"], UNKNOWN_COLOUR) for b in beacons}
-        line = (x1 - x0) / 300
-        geometry = (x0, y0, x1, y1, [(b["id"], b["x"], b["y"], b["at_distance"]) for b in beacons])
-        if self._changed("world/arena", (geometry, colour_of)):
-            corners = [_xy(p) for p in ((x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0))]
-            rec.log("world/arena", rr.LineStrips2D([corners], colors=RAMP_COLOUR, radii=line))
-            colours = [colour_of[int(b["id"])] for b in beacons]
-            rec.log(
-                "world/beacons",
-                rr.Points2D(
-                    [_xy((b["x"], b["y"])) for b in beacons],
-                    radii=4 * line,
-                    colors=colours,
-                    labels=[f"B{b['id']}" for b in beacons],
-                    show_labels=True,
-                    draw_order=1.0,
-                ),
-            )
-            turn = np.linspace(0.0, 2 * math.pi, ZONE_SEGMENTS + 1)
-            zones = [
-                np.stack(
-                    [
-                        float(b["x"]) + float(b["at_distance"]) * np.cos(turn),
-                        -(float(b["y"]) + float(b["at_distance"]) * np.sin(turn)),
-                    ],
-                    axis=1,
-                )
-                for b in beacons
-            ]
-            rec.log("world/beacons/zones", rr.LineStrips2D(zones, colors=colours, radii=line / 2))
-        robots = data["robots"]
-        radius = float(data.get("robot_radius", 100.0))
-        centres = np.array(
-            [(float(r["x"]), -float(r["y"])) for r in robots.values()], dtype=np.float64
-        ).reshape(-1, 2)
-        headings = np.array([float(r["heading"]) for r in robots.values()], dtype=np.float64)
-        tips = centres + 1.3 * radius * np.stack([np.cos(headings), -np.sin(headings)], axis=1)
-        colours = [colour_of.get(int(r["mybeacon"]), NO_BEACON_COLOUR) for r in robots.values()]
-        rec.log(
-            "world/robots",
-            rr.Points2D(
-                centres,
-                radii=radius,
-                colors=colours,
-                labels=list(robots),
-                show_labels=True,
-                draw_order=2.0,
-            ),
-        )
-        rec.log(
-            "world/robots/headings",
-            rr.LineStrips2D(
-                np.stack([centres, tips], axis=1),
-                colors=(30, 30, 35),
-                radii=radius / 8,
-                draw_order=3.0,
-            ),
-        )
-        occupancy = data.get("occupancy", {})
-        outcomes = data.get("outcomes", {})
-        info = (
-            snap.episode,
-            len(robots),
-            data.get("m"),
-            sorted(occupancy.items()),
-            outcomes.get("succeeded", 0),
-            outcomes.get("timed_out", 0),
-        )
-        if self._changed("world/info", info):
-            at = ", ".join(f"B{bid} {n}" for bid, n in sorted(occupancy.items()))
-            rec.log(
-                "world/info",
-                rr.TextDocument(
-                    f"episode {snap.episode} · {len(robots)} robots, at most "
-                    f"{data.get('m', '?')} a beacon · at beacons: {at or '—'} · episodes "
-                    f"succeeded {info[4]}, timed out {info[5]}"
-                ),
-            )
 
     # -- liveliness ---------------------------------------------------------------------------
     def on_presence(self, key: str, alive: bool) -> None:

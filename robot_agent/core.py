@@ -16,7 +16,6 @@ from enum import StrEnum
 
 import numpy as np
 
-from deploy.scenario import LearningSpec, RobotSpec, StopSpec
 from protocol.channel import Outbox, Rejections
 from protocol.errors import StoreError
 from protocol.keys import KeyKind, Keys
@@ -33,6 +32,7 @@ from protocol.messages import (
     Status,
     encode,
 )
+from protocol.scenario import LearningSpec, RobotSpec, StopSpec
 from protocol.transport import Closeable, Transport
 from robot_agent.background import BackgroundLearner
 from robot_agent.learner import Decision, Reason

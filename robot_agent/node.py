@@ -19,10 +19,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from deploy.scenario import Scenario
 from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import ActionDone, encode
+from protocol.scenario import Scenario
 from protocol.session import SessionConfig
 from protocol.transport import Inbox, ZenohTransport
 from robot_agent.background import BackgroundLearner

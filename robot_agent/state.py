@@ -11,7 +11,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from deploy.scenario import RobotSpec
+from protocol.scenario import RobotSpec
 
 
 class StateAssembler:

@@ -16,7 +16,6 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from deploy.scenario import Scenario
 from protocol.channel import Outbox, Rejections
 from protocol.keys import KeyKind, Keys
 from protocol.messages import (
@@ -29,6 +28,7 @@ from protocol.messages import (
     TeacherStatus,
     WorldSnapshot,
 )
+from protocol.scenario import Scenario
 from protocol.transport import Closeable, Transport
 from teacher_hub.oracles import Oracle, acceptable_actions
 from teacher_hub.selection import PendingRequest, Selection

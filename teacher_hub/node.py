@@ -18,15 +18,15 @@ from typing import Any
 
 import numpy as np
 
-from deploy.scenario import Scenario
 from protocol.errors import ConfigError, FlexmlfdError
 from protocol.keys import Keys, check_id
+from protocol.plugins import load_object
+from protocol.scenario import Scenario
 from protocol.session import SessionConfig
 from protocol.transport import Closeable, Inbox, Transport, ZenohTransport
 from teacher_hub.core import HubCore, Phase
 from teacher_hub.scripted import ScriptedTeacher
 from teacher_hub.selection import get_selection
-from world_sim.registry import load_object
 
 log = logging.getLogger(__name__)
 
@@ -256,15 +256,10 @@ class HubRuntime:
 
 
 def run(cfg: HubConfig, stop: threading.Event | None = None) -> dict:
-    """Run the hub until ``stop`` or the end of the evaluation; returns the summary.
-
-    With ``teacher="tui"`` the terminal UI runs the same loop until the teacher quits.
-    """
+    """Run the hub without a screen until ``stop`` or the end of the evaluation; returns
+    the summary. The terminal UI (teacher_hub.tui.run_tui) runs the same loop on its own
+    timer; the CLI chooses between them."""
     stop = stop or threading.Event()
-    if cfg.teacher_kind == "tui":
-        from teacher_hub.tui import run_tui
-
-        return run_tui(cfg, stop)
     with HubRuntime(cfg) as runtime:
         while not stop.is_set():
             runtime.step(0.05)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from deploy.scenario import TeacherSpec
+from protocol.scenario import TeacherSpec
 from teacher_hub.core import HubCore
 from teacher_hub.oracles import Oracle, acceptable_actions
 

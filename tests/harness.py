@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.scenario import Scenario, load_scenario
 from protocol.keys import Keys
+from protocol.scenario import Scenario, load_scenario
 from protocol.session import SessionConfig
 from protocol.transport import Inbox, MemoryBus, MemoryTransport
 from robot_agent.background import BackgroundLearner
@@ -21,7 +21,7 @@ from teacher_hub.core import HubCore
 from teacher_hub.node import HubConfig, build_hub
 from world_sim.node import WorldConfig, WorldNode
 
-TASK1 = Path("deploy/scenarios/task1.toml")
+TASK1 = Path("world_sim/tasks/ballsort/scenarios/task1.toml")
 
 
 class SyncLearner(BackgroundLearner):

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.errors import ConfigError, RobotBusyError, UnknownActionError, UnknownRobotError
-from world_sim.ballsort import (
+from world_sim.tasks.ballsort.world import (
     ACTIONS,
     BALL_RADIUS,
     BASE_RGB,

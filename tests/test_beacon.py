@@ -12,7 +12,6 @@ import rerun as rr
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from deploy.scenario import load_scenario
 from deploy.viewer import ViewerBridge
 from protocol.errors import (
     ConfigError,
@@ -23,11 +22,11 @@ from protocol.errors import (
 )
 from protocol.keys import Keys
 from protocol.messages import WorldSnapshot, encode
-from teacher_hub.beacon_oracle import ANGLE_TOLERANCE, EARLY_TURN_SLACK, beacon_homing
+from protocol.scenario import load_scenario
 from teacher_hub.oracles import acceptable_actions
-from tests.test_viewer import TASK1, read_rrd
-from world_sim.ballsort import CompletedAction
-from world_sim.beacon import (
+from tests.test_viewer import read_rrd
+from world_sim.tasks.beacon.oracle import ANGLE_TOLERANCE, EARLY_TURN_SLACK, beacon_homing
+from world_sim.tasks.beacon.world import (
     ACTIONS,
     BEACON_IDS,
     OUT_OF_VIEW_ANGLE,
@@ -36,7 +35,7 @@ from world_sim.beacon import (
     BeaconParams,
     BeaconWorld,
 )
-from world_sim.registry import create_world
+from world_sim.world import CompletedAction, create_world
 
 QUIET = {"distance_noise": 0.0, "angle_noise": 0.0}
 
@@ -512,7 +511,8 @@ def test_the_oracle_homes_every_robot_with_at_most_m_per_beacon(n: int, limit: f
 def test_the_viewer_draws_the_beacon_world(session_name: str, tmp_path) -> None:
     rec = rr.RecordingStream("flexmlfd-test", recording_id="beacon")
     memory = rec.memory_recording()
-    bridge = ViewerBridge(load_scenario(TASK1, session=session_name), rec)
+    beacon3 = "world_sim/tasks/beacon/scenarios/beacon3.toml"
+    bridge = ViewerBridge(load_scenario(beacon3, session=session_name), rec)
     world = make_world(5)
     park_and_stop(world, {"r0": 3})
     world.step()

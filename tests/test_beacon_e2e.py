@@ -24,7 +24,7 @@ def test_three_robots_learn_beacon_homing(tmp_path, session_name, processes, mod
     data = tmp_path / "run"
     up = processes.up(
         "up",
-        f"deploy/scenarios/{mode}.toml",
+        f"world_sim/tasks/beacon/scenarios/{mode}.toml",
         session=session_name,
         data_dir=data,
         port=free_port(),

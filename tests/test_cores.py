@@ -11,7 +11,6 @@ import msgpack
 import numpy as np
 import pytest
 
-from deploy.scenario import load_scenario
 from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import (
@@ -23,19 +22,21 @@ from protocol.messages import (
     decode,
     encode,
 )
+from protocol.scenario import load_scenario
 from protocol.transport import MemoryTransport
 from teacher_hub.node import HubConfig, build_hub
 from teacher_hub.selection import PendingRequest, fifo, get_selection, random_choice
+from tests.fixtures.paths import BALLSORT
 from tests.harness import memory_session, oracle_accuracy
 
-TASK3_SHARED = "deploy/scenarios/task3-shared.toml"
+TASK3_SHARED = BALLSORT + "task3-shared.toml"
 
 
 @pytest.fixture
 def lone(tmp_path):
     """Robots and world, no hub: the test plays the teacher. Requests are withdrawn at
     once, as in the paper (task1.toml waits 2 s; tests that need that set it)."""
-    sc = load_scenario(Path("deploy/scenarios/task1.toml"), data_dir=str(tmp_path))
+    sc = load_scenario(Path(BALLSORT + "task1.toml"), data_dir=str(tmp_path))
     robots = tuple(dataclasses.replace(r, withdraw_after=0.0) for r in sc.robots)
     s = memory_session(tmp_path, dataclasses.replace(sc, robots=robots), with_hub=False)
     yield s
@@ -101,7 +102,7 @@ def test_demonstration_is_recorded_with_the_newest_state_then_executed(lone):
 def test_a_restarted_robot_numbers_above_its_last_run(tmp_path):
     """Decision and request ids continue above the last run's (the store counts runs),
     so an answer meant for the old process's request never matches the new one's."""
-    sc = load_scenario(Path("deploy/scenarios/task1.toml"), data_dir=str(tmp_path))
+    sc = load_scenario(Path(BALLSORT + "task1.toml"), data_dir=str(tmp_path))
     first = memory_session(tmp_path, sc, with_hub=False)
     try:
         old = wait_request(first)
@@ -438,10 +439,10 @@ def test_a_confident_send_of_nothing_new_asks_instead(tmp_path):
     """A communication action takes no time and leaves the state as it was: a policy
     confident in a send of what the teammate already has would send again at every
     reading. The robot asks instead (the teacher's answer teaches that state)."""
-    from deploy.scenario import load_scenario
     from protocol.messages import CommMessage
+    from protocol.scenario import load_scenario
 
-    sc = load_scenario("deploy/scenarios/task2-comm.toml", data_dir=str(tmp_path))
+    sc = load_scenario(BALLSORT + "task2-comm.toml", data_dir=str(tmp_path))
     s = memory_session(tmp_path, scenario=sc, with_hub=False)
     try:
         wait_request(s)

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.scenario import load_scenario
 from protocol.keys import KeyKind, Keys
 from protocol.messages import DemoAck, Status, decode
+from protocol.scenario import load_scenario
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
 from robot_agent.node import RobotConfig, make_learner_factory
@@ -22,7 +22,7 @@ from tests.conftest import exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
-TASK1 = "deploy/scenarios/task1.toml"
+TASK1 = "world_sim/tasks/ballsort/scenarios/task1.toml"
 
 
 class Recorder:

@@ -29,7 +29,6 @@ import psutil
 import pytest
 
 from deploy.launcher import RestartPolicy
-from deploy.scenario import load_scenario
 from protocol.errors import ConfigError, FlexmlfdError
 from protocol.keys import KeyKind, Keys
 from protocol.messages import (
@@ -42,6 +41,7 @@ from protocol.messages import (
     Status,
     decode,
 )
+from protocol.scenario import load_scenario
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
 from tests.conftest import REPO, Processes, exit_code, free_port, wait_until
@@ -49,7 +49,7 @@ from tests.test_durability import assert_same_decisions, offline_policy
 
 pytestmark = pytest.mark.integration
 
-TASK1 = REPO / "deploy/scenarios/task1.toml"
+TASK1 = REPO / "world_sim/tasks/ballsort/scenarios/task1.toml"
 ROBOTS = ("A", "B")
 SPEED = 20
 

@@ -8,19 +8,20 @@ from pathlib import Path
 
 import pytest
 
-from deploy.scenario import load_scenario, scenario_from_dict
 from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import PooledDemo, Status, encode
+from protocol.scenario import load_scenario, scenario_from_dict
 from robot_agent.core import Mode
 from robot_agent.state import StateAssembler
+from tests.fixtures.paths import BEACON
 from tests.harness import memory_session
 
-BEACON = Path("deploy/scenarios/beacon3.toml")
+BEACON3 = Path(BEACON + "beacon3.toml")
 
 
 def _beacon_dict(**robot_changes) -> dict:
-    data = tomllib.loads(BEACON.read_text())
+    data = tomllib.loads(BEACON3.read_text())
     data["robots"][0].update(robot_changes)
     return data
 
@@ -79,7 +80,7 @@ def _status(autonomy: float) -> Status:
 
 
 def test_offset_start_holds_a_robot_until_those_before_it_have_autonomy(tmp_path):
-    sc = load_scenario("deploy/scenarios/beacon3-offset.toml", data_dir=str(tmp_path))
+    sc = load_scenario(BEACON + "beacon3-offset.toml", data_dir=str(tmp_path))
     s = memory_session(tmp_path, sc, with_hub=False)
     try:
         r2, r3 = s.robots["r02"].agent, s.robots["r03"].agent
@@ -99,7 +100,7 @@ def test_offset_start_holds_a_robot_until_those_before_it_have_autonomy(tmp_path
 
 
 def test_common_policy_pools_demonstrations_and_a_late_joiner_fetches_them(tmp_path):
-    sc = load_scenario("deploy/scenarios/beacon3-common.toml", data_dir=str(tmp_path))
+    sc = load_scenario(BEACON + "beacon3-common.toml", data_dir=str(tmp_path))
     s = memory_session(tmp_path, sc)
     try:
         assert s.run_until(lambda: sum(r.agent.n_demos for r in s.robots.values()) >= 6, 120)

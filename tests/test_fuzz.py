@@ -55,7 +55,7 @@ from tests.conftest import REPO, exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
-TASK1 = REPO / "deploy/scenarios/task1.toml"
+TASK1 = REPO / "world_sim/tasks/ballsort/scenarios/task1.toml"
 N_MESSAGES = 3000
 OTHER = "Z"  # a robot id that is not in the scenario
 

@@ -19,7 +19,7 @@ from tests.conftest import REPO, exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
-TASK1 = "deploy/scenarios/task1.toml"
+TASK1 = "world_sim/tasks/ballsort/scenarios/task1.toml"
 EVAL_ACCURACY_BAR = 0.95  # autonomous accuracy against the oracle on fresh episodes
 # Task 2's pass-to-the-idle-teammate states are rare, so a robot that passed the learned
 # test may still err in a few evaluation actions. Over real processes at 4fcae55 (40
@@ -170,7 +170,7 @@ def test_collaboration_tasks_learn_over_real_processes(
     data = tmp_path / "run"
     up = processes.up(
         "up",
-        f"deploy/scenarios/{scenario}.toml",
+        f"world_sim/tasks/ballsort/scenarios/{scenario}.toml",
         session=session_name,
         data_dir=data,
         port=free_port(),

@@ -22,7 +22,7 @@ from tests.netns import Host, Lab
 
 pytestmark = pytest.mark.integration
 
-TASK1 = REPO / "deploy/scenarios/task1.toml"
+TASK1 = REPO / "world_sim/tasks/ballsort/scenarios/task1.toml"
 ZENOH = REPO / "deploy/zenoh"
 PORT = 7447  # every lab has its own namespaces: the default port never clashes
 FLEXMLFD = Path(sys.executable).parent / "flexmlfd"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from teacher_hub.oracles import ballsort_task3
+from world_sim.tasks.ballsort.oracles import task3
 
 RED = {"R": 220.0, "G": 40.0, "B": 40.0}
 NONE = {"R": 0.0, "G": 0.0, "B": 0.0}
@@ -47,7 +47,7 @@ A, B = 0, 1  # stations
 )
 def test_task3_teacher_sends_only_what_the_teammate_will_use(robot, station, head, state, expected):
     truth = {"station": station, "head": head, "unsorted": {"red": 1, "blue": 1}}
-    assert ballsort_task3(robot, truth, state) == expected
+    assert task3(robot, truth, state) == expected
 
 
 @pytest.mark.parametrize("blue_still_out", [0, 1])
@@ -57,16 +57,16 @@ def test_task3_teacher_moves_the_colour_on_by_what_the_robot_can_sense(blue_stil
     state = comm_state("B", RED, 1, PassCount=10, PassCount_sent=10)
     state["A.PassCount"] = 10.0
     truth = {"station": B, "head": "red", "unsorted": {"red": 0, "blue": blue_still_out}}
-    assert ballsort_task3("B", truth, state) == "IncSortColor"
+    assert task3("B", truth, state) == "IncSortColor"
     idle = comm_state("B", NONE, 1, Empty=1, Empty_sent=1)
     idle["A.Empty"] = 1.0
     truth = {"station": B, "head": "none", "unsorted": {"red": 0, "blue": blue_still_out}}
-    assert ballsort_task3("B", truth, idle) == "IncSortColor"
-    assert ballsort_task3("A", {**truth, "station": A}, {**idle}) == "Wait"  # not A's colour
+    assert task3("B", truth, idle) == "IncSortColor"
+    assert task3("A", {**truth, "station": A}, {**idle}) == "Wait"  # not A's colour
 
 
 def test_task3_shared_state_has_no_sends():
     state = {**RED, "PassCount": 10.0, "Empty": 1.0, "B.PassCount": 10.0, "B.Empty": 1.0}
     state["B.SortColor"] = 0.0
     truth = {"station": A, "head": "red", "unsorted": {"red": 1}}
-    assert ballsort_task3("A", truth, state) == "SortLeft"
+    assert task3("A", truth, state) == "SortLeft"

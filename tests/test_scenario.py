@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from deploy.scenario import load_scenario, scenario_from_dict
 from protocol.errors import ConfigError
+from protocol.scenario import load_scenario, scenario_from_dict
 
-SCENARIOS = sorted(Path("deploy/scenarios").glob("*.toml"))
-TASK1 = Path("deploy/scenarios/task1.toml")
+SCENARIOS = sorted(Path("world_sim/tasks").glob("*/scenarios/*.toml"))
+TASK1 = Path("world_sim/tasks/ballsort/scenarios/task1.toml")
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
@@ -86,7 +86,7 @@ def test_bad_toml_and_missing_file_are_config_errors(tmp_path):
 
 
 def test_bad_world_param_is_named():
-    from world_sim.registry import create_world
+    from world_sim.world import create_world
 
     sc = load_scenario(TASK1)
     with pytest.raises(ConfigError, match=r"^world.params.noise_sd"):

@@ -31,8 +31,9 @@ from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import Demonstration, decode, encode
 from tests.conftest import REPO, exit_code, free_port, wait_until
+from tests.fixtures.paths import BALLSORT
 
-TASK1 = REPO / "deploy/scenarios/task1.toml"
+TASK1 = REPO / BALLSORT / "task1.toml"
 MAKE_CERTS = REPO / "deploy/zenoh/make-certs.sh"
 CLIENTS = ("robot-A", "robot-B", "hub-hub", "world", "viewer")
 
@@ -392,9 +393,20 @@ def test_acl_is_derived_from_the_fleet():
 def test_acl_cli_writes_the_checked_in_task1_configs(tmp_path, monkeypatch, capsys):
     """deploy/zenoh/task1/ is exactly what the generator writes for task1."""
     monkeypatch.chdir(REPO)
-    assert main(["deploy/scenarios/task1.toml", "--names"]) == 0
+    assert main([BALLSORT + "task1.toml", "--names"]) == 0
     assert capsys.readouterr().out.split() == list(CLIENTS)
-    assert main(["deploy/scenarios/task1.toml", "--certs", "certs", "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                BALLSORT + "task1.toml",
+                "--certs",
+                "certs",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     shipped = REPO / "deploy/zenoh/task1"
     written = sorted(p.name for p in tmp_path.glob("*.json5"))
     assert written == sorted(p.name for p in shipped.glob("*.json5"))

@@ -7,12 +7,13 @@ import itertools
 
 import pytest
 
-from deploy.scenario import load_scenario, scenario_from_dict
 from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import ActionCommand, CommMessage, SharedUpdate, decode, encode
+from protocol.scenario import load_scenario, scenario_from_dict
 from protocol.transport import MemoryTransport
 from robot_agent.state import StateAssembler
+from tests.fixtures.paths import BALLSORT
 from tests.harness import memory_session
 
 BALL = {"R": 200.0, "G": 40.0, "B": 45.0, "Empty": 0.0}
@@ -31,7 +32,11 @@ def robot(features: dict, actions: dict | None = None, **extra) -> dict:
 def scenario(a: dict, b: dict | None = None):
     b = b or {**a, "id": "B"}
     return scenario_from_dict(
-        {"name": "t", "robots": [a, b], "teacher": {"oracle": "teacher_hub.oracles:ballsort_task1"}}
+        {
+            "name": "t",
+            "robots": [a, b],
+            "teacher": {"oracle": "world_sim.tasks.ballsort.oracles:task1"},
+        }
     )
 
 
@@ -59,9 +64,15 @@ TASK3_COMM = robot(
 @pytest.mark.parametrize(
     ("path", "names"),
     [
-        ("deploy/scenarios/task1.toml", ("R", "G", "B")),
-        ("deploy/scenarios/task2-shared.toml", ("R", "G", "B", "Empty", "B.Empty")),
-        ("deploy/scenarios/task2-comm.toml", ("R", "G", "B", "Empty", "Empty_sent", "B.Empty")),
+        (BALLSORT + "task1.toml", ("R", "G", "B")),
+        (
+            BALLSORT + "task2-shared.toml",
+            ("R", "G", "B", "Empty", "B.Empty"),
+        ),
+        (
+            BALLSORT + "task2-comm.toml",
+            ("R", "G", "B", "Empty", "Empty_sent", "B.Empty"),
+        ),
     ],
 )
 def test_feature_order_of_each_shipped_representation(path, names):
@@ -86,7 +97,7 @@ def test_task3_active_communication_has_ten_features():
 
 
 def test_values_fe_vs_fc_mismatch_and_ft_on_receipt():
-    sc = load_scenario("deploy/scenarios/task2-comm.toml")
+    sc = load_scenario(BALLSORT + "task2-comm.toml")
     st = StateAssembler(sc.robot("A"), ("B",))
     st.set_sensors(NONE)
     assert st.vector().tolist() == [0, 0, 0, 1, 0, 0]  # Empty=1 never sent: F_c != F_e
@@ -187,7 +198,7 @@ def test_a_value_told_in_the_next_episode_survives_the_receivers_reset():
 
 
 def test_shared_update_is_sent_once_per_change_and_never_otherwise(tmp_path):
-    sc = load_scenario("deploy/scenarios/task2-shared.toml", data_dir=str(tmp_path))
+    sc = load_scenario(BALLSORT + "task2-shared.toml", data_dir=str(tmp_path))
     s = memory_session(tmp_path, scenario=sc, with_hub=False)
     try:
         s.step(600)  # 10 s: balls arrive, robots ask, nobody answers
@@ -226,7 +237,7 @@ def test_shared_update_is_sent_once_per_change_and_never_otherwise(tmp_path):
 def test_a_teammate_value_lasts_the_episode_if_told_and_longer_if_shared(
     tmp_path, scenario_file, key_of, message, kept
 ):
-    sc = load_scenario(f"deploy/scenarios/{scenario_file}.toml", data_dir=str(tmp_path))
+    sc = load_scenario(BALLSORT + f"{scenario_file}.toml", data_dir=str(tmp_path))
     s = memory_session(tmp_path, scenario=sc, with_hub=False)
     try:
         s.step(5)
@@ -241,7 +252,7 @@ def test_a_teammate_value_lasts_the_episode_if_told_and_longer_if_shared(
 
 
 def test_a_value_told_in_an_episode_the_robot_has_left_is_ignored(tmp_path):
-    sc = load_scenario("deploy/scenarios/task2-comm.toml", data_dir=str(tmp_path))
+    sc = load_scenario(BALLSORT + "task2-comm.toml", data_dir=str(tmp_path))
     s = memory_session(tmp_path, scenario=sc, with_hub=False)
     try:
         s.step(5)
@@ -278,7 +289,7 @@ def test_a_value_told_in_an_episode_the_robot_has_left_is_ignored(tmp_path):
 def test_bad_teammate_messages_are_rejected_and_do_not_touch_the_state(
     tmp_path, key_of, message, sender
 ):
-    sc = load_scenario("deploy/scenarios/task2-comm.toml", data_dir=str(tmp_path))
+    sc = load_scenario(BALLSORT + "task2-comm.toml", data_dir=str(tmp_path))
     s = memory_session(tmp_path, scenario=sc, with_hub=False)
     try:
         s.step(5)

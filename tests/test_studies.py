@@ -30,10 +30,10 @@ def test_scale_runs_each_cell_and_reports_load_time_and_memory(tmp_path):
     out = tmp_path / "scale"
     done = flexmlfd(
         "scale",
-        "deploy/scenarios/beacon3.toml",
+        "world_sim/tasks/beacon/scenarios/beacon3.toml",
         *("--robots", "1,2", "--modes", "synchronous,common", "--trials", "1"),
         *("--speed", "10", "--max-sim-time", "40", "--out", str(out)),
-        *("--mode-scenario", "common=deploy/scenarios/beacon3-common.toml"),
+        *("--mode-scenario", "common=world_sim/tasks/beacon/scenarios/beacon3-common.toml"),
         timeout=600,
     )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
@@ -69,7 +69,7 @@ def test_experiment_tabulates_trials_of_a_task(tmp_path):
     out = tmp_path / "exp"
     done = flexmlfd(
         "experiment",
-        "deploy/scenarios/task1.toml",
+        "world_sim/tasks/ballsort/scenarios/task1.toml",
         *("--trials", "2", "--speed", "20", "--out", str(out)),
         timeout=600,
     )

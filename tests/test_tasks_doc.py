@@ -7,7 +7,7 @@ import re
 import sys
 from pathlib import Path
 
-from deploy.scenario import load_scenario
+from protocol.scenario import load_scenario
 from tests.harness import memory_session, oracle_accuracy
 
 

@@ -22,17 +22,17 @@ from pathlib import Path
 
 import pytest
 
-from deploy.scenario import Scenario, load_scenario
+from protocol.scenario import Scenario, load_scenario
 from protocol.session import SessionConfig
 from teacher_hub.core import Phase
 from teacher_hub.node import HubConfig, HubConflictError, HubRuntime
-from teacher_hub.oracles import ballsort_task1
 from teacher_hub.tui import HelpScreen, TeacherApp
 from tests.conftest import REPO, Processes, free_port, wait_until
+from world_sim.tasks.ballsort.oracles import task1
 
 pytestmark = pytest.mark.integration
 
-TASK1 = "deploy/scenarios/task1.toml"
+TASK1 = "world_sim/tasks/ballsort/scenarios/task1.toml"
 SPEED = 20
 SIZE = (150, 45)
 Rule = Callable[[str, dict, dict], str]
@@ -114,7 +114,7 @@ async def wait_for(pilot, cond: Callable[[], bool], timeout: float) -> bool:
     return cond()
 
 
-async def answer_next(pilot, app: TeacherApp, rule: Rule = ballsort_task1) -> str | None:
+async def answer_next(pilot, app: TeacherApp, rule: Rule = task1) -> str | None:
     """Tab to the next request (suggested order) and press the key of the right action."""
     if not app.order():
         return None
@@ -164,7 +164,7 @@ async def teach_until(
     app: TeacherApp,
     done: Callable[[], bool],
     timeout: float,
-    rule: Rule = ballsort_task1,
+    rule: Rule = task1,
     corrections: set[tuple[str, int]] | None = None,
 ) -> None:
     """Answer requests (and, given ``corrections``, correct mistakes) until ``done``."""
@@ -282,7 +282,7 @@ def _poisoned(rid: str, truth: dict, state: dict) -> str:
     its red ones), so it soon does that on its own, and the oracle calls it wrong."""
     if rid == "A" and truth["head"] == "yellow":
         return "SortLeft"
-    return ballsort_task1(rid, truth, state)
+    return task1(rid, truth, state)
 
 
 def test_bad_keys_pause_and_correcting_a_wrong_action(
@@ -431,7 +431,7 @@ def test_tui_in_a_real_terminal(tmp_path, session_name, processes):
         rid = tmux.wait_for(r"robot (A) ─", 10).group(1)
         request = int(tmux.wait_for(r"request\s+#(\d+) open", 90).group(1))
         truth = tmux.wait_for(r"station=(\d)\s+head=(\w+)", 10)
-        action = ballsort_task1(rid, {"station": int(truth.group(1)), "head": truth.group(2)}, {})
+        action = task1(rid, {"station": int(truth.group(1)), "head": truth.group(2)}, {})
         key = str(fleet.scenario().robot(rid).actions.names.index(action) + 1)
         tmux("send-keys", "-t", tmux.target, key)
         tmux.wait_for(rf"demonstrated {action} to {rid} \(request #{request}", 20)

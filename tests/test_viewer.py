@@ -20,7 +20,6 @@ from rerun.chunk import RrdReader
 
 from deploy.cli import build_parser
 from deploy.launcher import LaunchConfig, plan_children, wait_for_port
-from deploy.scenario import load_scenario
 from deploy.viewer import DELIVERY_TYPES, ViewerBridge, ViewerConfig
 from protocol.errors import ConfigError
 from protocol.keys import Keys
@@ -37,12 +36,13 @@ from protocol.messages import (
     WorldSnapshot,
     encode,
 )
+from protocol.scenario import load_scenario
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
 from tests.conftest import REPO, exit_code, free_port, wait_until
-from world_sim.ballsort import BallSortParams, BallSortWorld
+from world_sim.tasks.ballsort.world import BallSortParams, BallSortWorld
 
-TASK1 = REPO / "deploy/scenarios/task1.toml"
+TASK1 = REPO / "world_sim/tasks/ballsort/scenarios/task1.toml"
 RERUN = Path(sys.executable).parent / "rerun"
 
 Rows = dict[str, list[tuple[float, dict[str, Any]]]]

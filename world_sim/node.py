@@ -23,14 +23,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from deploy.scenario import Scenario
 from protocol.channel import Outbox, Rejections
 from protocol.errors import ConfigError, WorldError
 from protocol.keys import KeyKind, Keys
 from protocol.messages import ActionCommand, ActionDone, Clock, Observation, WorldSnapshot
+from protocol.scenario import Scenario
 from protocol.session import SessionConfig
 from protocol.transport import Inbox, Transport, ZenohTransport
-from world_sim.registry import create_world
+from world_sim.world import create_world
 
 log = logging.getLogger(__name__)
 

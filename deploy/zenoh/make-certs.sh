@@ -15,7 +15,7 @@
 # needs only ca.pem and its own NAME.pem and NAME.key. DAYS (default 365) sets validity.
 # Example (docs/deploy.md):
 #   deploy/zenoh/make-certs.sh certs router=IP:192.168.1.10 $(python -m deploy.acl \
-#       deploy/scenarios/task1.toml --names)
+#       world_sim/tasks/ballsort/scenarios/task1.toml --names)
 set -euo pipefail
 
 if [ $# -lt 2 ]; then

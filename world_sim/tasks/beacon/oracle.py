@@ -1,6 +1,6 @@
 """The scripted teacher's rule for beacon homing (PAPER.md §3), the "standard controller".
 
-Scenarios name it as ``teacher.oracle = "teacher_hub.beacon_oracle:beacon_homing"``.
+Scenarios name it as ``teacher.oracle = "world_sim.tasks.beacon.oracle:beacon_homing"``.
 """
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from world_sim.beacon import BEACON_IDS, NOT_AT_BEACON, OUT_OF_VIEW_DISTANCE
+from world_sim.tasks.beacon.world import BEACON_IDS, NOT_AT_BEACON, OUT_OF_VIEW_DISTANCE
 
 #: How far off a beacon's bearing may be before the robot turns rather than drives. One
 #: Left or Right turns turn_rate * action_time = 0.75 rad by default, so a beacon just

@@ -14,7 +14,7 @@ import copy
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from numbers import Integral, Real
+from numbers import Real
 from types import MappingProxyType
 from typing import ClassVar
 
@@ -23,6 +23,7 @@ import pymunk
 from pymunk import Vec2d
 
 from protocol.errors import ConfigError, RobotBusyError, UnknownActionError, UnknownRobotError
+from world_sim.world import CompletedAction, check_int, check_real
 
 COLOURS = ("red", "yellow", "blue")
 ACTIONS = ("SortLeft", "SortRight", "PassRamp", "Wait", "Leave")
@@ -65,25 +66,6 @@ _BIN_OF = {"SortLeft": "left", "SortRight": "right"}
 _DEFAULT_DURATIONS = {"SortLeft": 1.0, "SortRight": 1.0, "PassRamp": 1.0, "Wait": 0.5, "Leave": 1.0}
 
 
-def _check_real(
-    name: str, value: object, *, low: float, high: float = math.inf, open_low: bool = False
-) -> None:
-    """Reject non-numbers, bools, NaN/inf and values outside the range (open at low if asked)."""
-    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value):
-        raise ConfigError(name, f"must be a finite number, got {value!r}")
-    if value < low or value > high or (open_low and value == low):
-        bracket = "(" if open_low else "["
-        raise ConfigError(name, f"must be in {bracket}{low}, {high}], got {value!r}")
-
-
-def _check_int(name: str, value: object, *, low: int, high: float = math.inf) -> None:
-    """Reject non-integers (bools included) and values outside [low, high]."""
-    if isinstance(value, bool) or not isinstance(value, Integral):
-        raise ConfigError(name, f"must be an integer, got {value!r}")
-    if not low <= value <= high:
-        raise ConfigError(name, f"must be in [{low}, {high}], got {value!r}")
-
-
 EPISODE_ENDS = ("binned", "binned_and_left")
 
 
@@ -109,14 +91,14 @@ class BallSortParams:
     episode_end: str = "binned"
 
     def __post_init__(self) -> None:
-        _check_int("seed", self.seed, low=0)
-        _check_real("dt", self.dt, low=0.0, high=0.1, open_low=True)
-        _check_int("balls_per_station", self.balls_per_station, low=1, high=MAX_BALLS_PER_STATION)
-        _check_real("noise_sd", self.noise_sd, low=0.0)
-        _check_real("brightness_jitter", self.brightness_jitter, low=0.0, high=0.99)
-        _check_real("spawn_interval", self.spawn_interval, low=0.0)
-        _check_real("episode_pause", self.episode_pause, low=0.0)
-        _check_int("balls_min", self.balls_min, low=-1, high=self.balls_per_station)
+        check_int("seed", self.seed, low=0)
+        check_real("dt", self.dt, low=0.0, high=0.1, open_low=True)
+        check_int("balls_per_station", self.balls_per_station, low=1, high=MAX_BALLS_PER_STATION)
+        check_real("noise_sd", self.noise_sd, low=0.0)
+        check_real("brightness_jitter", self.brightness_jitter, low=0.0, high=0.99)
+        check_real("spawn_interval", self.spawn_interval, low=0.0)
+        check_real("episode_pause", self.episode_pause, low=0.0)
+        check_int("balls_min", self.balls_min, low=-1, high=self.balls_per_station)
         if self.episode_end not in EPISODE_ENDS:
             raise ConfigError(
                 "episode_end", f"must be one of {EPISODE_ENDS}, got {self.episode_end!r}"
@@ -131,22 +113,6 @@ class BallSortParams:
                 raise ConfigError("action_durations", f"{action} must be > 0, got {value!r}")
         frozen = MappingProxyType({action: float(durations[action]) for action in ACTIONS})
         object.__setattr__(self, "action_durations", frozen)
-
-
-@dataclass(frozen=True)
-class CompletedAction:
-    """A finished durative action, with the ground truth it was chosen in (for the oracle).
-
-    ``error`` is set when the action ran its time and achieved nothing (a sort or pass
-    with no ball at the head): it was still a decision to judge, but it did not happen,
-    so it must not count as one (a derived count such as PassCount stays as it was)."""
-
-    robot_id: str
-    action: str
-    started_at: float
-    finished_at: float
-    truth_at_start: dict
-    error: str = ""
 
 
 @dataclass(eq=False)
@@ -218,7 +184,7 @@ def _xy(v: Vec2d) -> list[float]:
 class BallSortWorld:
     """Two stations, worked by ``robot_ids[0]`` and ``robot_ids[1]``, stepped at a fixed dt."""
 
-    #: How world_sim.registry builds this world's parameters from a scenario file.
+    #: How world_sim.world.create_world builds this world's parameters from a scenario file.
     Params: ClassVar[type[BallSortParams]] = BallSortParams
 
     def __init__(self, params: BallSortParams, robot_ids: Sequence[str]) -> None:
@@ -513,3 +479,7 @@ class BallSortWorld:
         progress = (self._step - st.started) / (st.ends - st.started)
         lift = _HAND_LIFT * math.sin(math.pi * progress)
         return st.head_slot.interpolate_to(target, progress) + Vec2d(0.0, lift)
+
+
+#: The task package's world (world_sim.world.World).
+World = BallSortWorld

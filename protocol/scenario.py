@@ -668,7 +668,7 @@ def _build(cls: type, data: Any, path: str) -> Any:
     try:
         return cls(**kwargs)
     except ConfigError as exc:
-        raise ConfigError(_join(path, exc.field), str(exc).split(": ", 1)[1]) from None
+        raise ConfigError(_join(path, exc.field), exc.reason) from None
 
 
 def _convert(tp: Any, value: Any, path: str) -> Any:

@@ -23,7 +23,7 @@ import pymunk
 from pymunk import Vec2d
 
 from protocol.errors import ConfigError, RobotBusyError, UnknownActionError, UnknownRobotError
-from world_sim.ballsort import CompletedAction, _check_int, _check_real
+from world_sim.world import CompletedAction, check_int, check_real
 
 ACTIONS = ("Forward", "Left", "Right", "Search", "Stop")
 BEACON_IDS = (1, 2, 3)
@@ -74,35 +74,35 @@ class BeaconParams:
     join_on_first_action: bool = False
 
     def __post_init__(self) -> None:
-        _check_int("seed", self.seed, low=0)
-        _check_real("dt", self.dt, low=0.0, high=0.1, open_low=True)
-        _check_real("arena_size", self.arena_size, low=0.0, open_low=True)
-        _check_real(
+        check_int("seed", self.seed, low=0)
+        check_real("dt", self.dt, low=0.0, high=0.1, open_low=True)
+        check_real("arena_size", self.arena_size, low=0.0, open_low=True)
+        check_real(
             "robot_radius", self.robot_radius, low=0.0, high=self.arena_size / 4, open_low=True
         )
-        _check_real("speed", self.speed, low=0.0, open_low=True)
+        check_real("speed", self.speed, low=0.0, open_low=True)
         physics_dt = min(self.dt, _MAX_SUBSTEP)
         if self.speed * physics_dt > self.robot_radius / 2:  # else robots could pass walls
             raise ConfigError(
                 "speed",
                 f"{self.speed} mm/s covers more than half a robot radius per physics step",
             )
-        _check_real("turn_rate", self.turn_rate, low=0.0, open_low=True)
-        _check_real("search_rate", self.search_rate, low=0.0, open_low=True)
-        _check_real("action_time", self.action_time, low=0.0, high=3600.0, open_low=True)
-        _check_real("fov", self.fov, low=0.0, high=2 * math.pi, open_low=True)
-        _check_real("view_range", self.view_range, low=0.0, open_low=True)
-        _check_real("distance_noise", self.distance_noise, low=0.0, high=1.0)
-        _check_real("angle_noise", self.angle_noise, low=0.0, high=math.pi)
+        check_real("turn_rate", self.turn_rate, low=0.0, open_low=True)
+        check_real("search_rate", self.search_rate, low=0.0, open_low=True)
+        check_real("action_time", self.action_time, low=0.0, high=3600.0, open_low=True)
+        check_real("fov", self.fov, low=0.0, high=2 * math.pi, open_low=True)
+        check_real("view_range", self.view_range, low=0.0, open_low=True)
+        check_real("distance_noise", self.distance_noise, low=0.0, high=1.0)
+        check_real("angle_noise", self.angle_noise, low=0.0, high=math.pi)
         # a beacon is on a wall, so a robot's centre never gets closer than its radius
-        _check_real(
+        check_real(
             "at_distance",
             self.at_distance,
             low=self.robot_radius,
             high=self.arena_size,
             open_low=True,
         )
-        _check_real("episode_timeout", self.episode_timeout, low=0.0, open_low=True)
+        check_real("episode_timeout", self.episode_timeout, low=0.0, open_low=True)
         if not isinstance(self.join_on_first_action, bool):
             raise ConfigError("join_on_first_action", "must be true or false")
 
@@ -175,7 +175,7 @@ class BeaconWorld:
     ``timeout`` after ``episode_timeout``; then the robots are put back in the middle.
     """
 
-    #: How world_sim.registry builds this world's parameters from a scenario file.
+    #: How world_sim.world.create_world builds this world's parameters from a scenario file.
     Params: ClassVar[type[BeaconParams]] = BeaconParams
 
     def __init__(self, params: BeaconParams, robot_ids: Sequence[str]) -> None:
@@ -536,3 +536,7 @@ class BeaconWorld:
         self._steer(robot)
         body.velocity = robot.control.velocity
         body.angular_velocity = robot.control.angular_velocity
+
+
+#: The task package's world (world_sim.world.World).
+World = BeaconWorld

@@ -1,0 +1,1 @@
+"""Tasks: one folder each (world, oracles, drawing, scenarios); docs/tasks.md."""

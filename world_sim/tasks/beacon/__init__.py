@@ -1,0 +1,1 @@
+"""Beacon homing: robots drive to beacons that have room and park there."""
