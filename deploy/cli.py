@@ -251,7 +251,10 @@ def cmd_acl(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    from deploy.preflight import check_scenario
+
     sc = scenario_from_args(args)
+    check_scenario(sc)
     print(
         f"{args.scenario}: scenario {sc.name!r} OK — robots {', '.join(sc.robot_ids)}, "
         f"world {sc.world.kind}, teacher {sc.teacher.kind} ({sc.teacher.selection})"

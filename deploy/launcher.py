@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from deploy.figures import plot_confidence
+from deploy.preflight import check_scenario
 from deploy.report import print_summary, progress_table
 from protocol.errors import ConfigError, FlexmlfdError
 from protocol.keys import KeyKind, Keys
@@ -250,6 +251,7 @@ def run(cfg: LaunchConfig, stop: threading.Event | None = None) -> int:
     """Run the whole session; returns a process exit code (0 when the hub finished)."""
     stop = stop or threading.Event()
     sc = cfg.scenario
+    check_scenario(sc)  # fail here, naming the field, rather than in a child
     data = sc.data_path
     if cfg.fresh and data.exists():
         shutil.rmtree(data)

@@ -268,42 +268,7 @@ class CommonSpec:
         _require(self.modulo >= 0, "modulo", f"must be >= 0, got {self.modulo}")
 
 
-@dataclass(frozen=True)
-class LearnerSpec:
-    """Hyperparameters of the robot's CBA learner (robot_agent.learner.CBALearner)."""
-
-    classifier: str = "svm"
-    C: float = 1.0  # svm: inverse regularisation; larger fits sharper boundaries
-    distance_multiplier: float = 3.0
-    max_confidence_threshold: float = 0.95  # caps well-known actions' errors (learner.md)
-    cv: int = 5
-    random_state: int = 0
-    fit_in: str = "process"  # "thread" saves a process per robot; see BackgroundLearner
-
-    def __post_init__(self) -> None:
-        _require(
-            self.fit_in in ("thread", "process"),
-            "fit_in",
-            f"must be thread or process, got {self.fit_in!r}",
-        )
-        _require(
-            self.classifier in ("svm", "gmm"),
-            "classifier",
-            f"must be svm or gmm, got {self.classifier!r}",
-        )
-        _require(
-            self.distance_multiplier > 0,
-            "distance_multiplier",
-            f"must be > 0, got {self.distance_multiplier}",
-        )
-        _require(
-            0.7 <= self.max_confidence_threshold <= 1.0,
-            "max_confidence_threshold",
-            f"must be in [0.7, 1] (0.7 is the default threshold), got "
-            f"{self.max_confidence_threshold}",
-        )
-        _require(self.cv >= 2, "cv", f"must be >= 2, got {self.cv}")
-        _require(self.C > 0, "C", f"must be > 0, got {self.C}")
+FIT_IN = ("process", "thread")
 
 
 @dataclass(frozen=True)
@@ -316,7 +281,9 @@ class RobotSpec:
     id: str
     features: FeatureSpec
     actions: ActionSpec
-    learner: LearnerSpec = field(default_factory=LearnerSpec)
+    # the robot's CBALearner hyperparameters by name (checked by the learner itself:
+    # `flexmlfd check` and robot start), and ``fit_in``: where re-learning runs
+    learner: Mapping[str, Any] = field(default_factory=dict)
     comm: tuple[CommSpec, ...] = ()
     derived: tuple[DerivedSpec, ...] = ()
     common: tuple[CommonSpec, ...] = ()
@@ -327,6 +294,12 @@ class RobotSpec:
 
     def __post_init__(self) -> None:
         _valid_id(self.id, "id")
+        object.__setattr__(self, "learner", types.MappingProxyType(dict(self.learner)))
+        _require(
+            self.fit_in in FIT_IN,
+            "learner.fit_in",
+            f"must be one of {', '.join(FIT_IN)}, got {self.fit_in!r}",
+        )
         if self.group:
             _valid_id(self.group, "group")
         _require(
@@ -384,6 +357,17 @@ class RobotSpec:
         _require(not clash, "derived", f"{sorted(clash)} name both a feature and an action")
         stray = [f for f in self.features.team if f not in derived]
         _require(not stray, "features.team", f"{stray} are not team_count derived features")
+
+    @property
+    def fit_in(self) -> str:
+        """Where re-learning runs: a worker ``process`` (no GIL contention with the control
+        loop) or a ``thread`` (saves a process per robot)."""
+        return self.learner.get("fit_in", "process")
+
+    @property
+    def learner_params(self) -> dict[str, Any]:
+        """The learner's hyperparameters (``learner`` without ``fit_in``)."""
+        return {k: v for k, v in self.learner.items() if k != "fit_in"}
 
     @property
     def team_inputs(self) -> tuple[str, ...]:

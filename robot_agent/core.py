@@ -540,6 +540,11 @@ class RobotAgent:
         self.mode = Mode.WAITING
         self._send_request(open_=True, reason=decision.reason.value)
 
+    def withdraw_request(self) -> None:
+        """Withdraw the open request (the robot asks again if it is still unsure)."""
+        if self.request is not None:
+            self._close_request("withdrawn")
+
     def _close_request(self, reason: str) -> None:
         self._send_request(open_=False, reason=reason)
         self.request = None

@@ -491,6 +491,10 @@ class CBALearner(BaseEstimator):
         self.n_components = n_components
         self.reg_covar = reg_covar
 
+    def check_params(self) -> None:
+        """Raise ConfigError naming the first invalid hyperparameter (fit does the same)."""
+        self._check_params()
+
     def _check_params(self) -> Any:
         """Validate hyperparameters (ConfigError naming the field); return the estimator."""
 

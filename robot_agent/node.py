@@ -18,11 +18,12 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import ActionDone, encode
-from protocol.scenario import Scenario
+from protocol.scenario import RobotSpec, Scenario
 from protocol.session import SessionConfig
 from protocol.transport import Inbox, ZenohTransport
 from robot_agent.background import BackgroundLearner
@@ -57,18 +58,28 @@ class RobotConfig:
         )
 
 
+def learner_params(spec: RobotSpec) -> dict[str, Any]:
+    """The robot's CBALearner keyword arguments; a seeded ``random_state`` unless set, so
+    a run is repeatable."""
+    return {"random_state": 0, **spec.learner_params}
+
+
+def check_learner(spec: RobotSpec, field: str) -> None:
+    """Raise ConfigError naming ``field.<parameter>`` if the robot's learner is invalid."""
+    try:
+        learner = CBALearner(**learner_params(spec))
+    except TypeError as exc:
+        name = str(exc).rsplit(" ", 1)[-1].strip("'")
+        raise ConfigError(f"{field}.{name}", "not a parameter of the learner") from None
+    try:
+        learner.check_params()
+    except ConfigError as exc:
+        raise ConfigError(f"{field}.{exc.field}", exc.reason) from None
+
+
 def make_learner_factory(cfg: RobotConfig) -> Callable[[], CBALearner]:
     """A picklable factory (it may be sent to the fit process) of this robot's learner."""
-    spec = cfg.scenario.robot(cfg.robot_id).learner
-    return functools.partial(
-        CBALearner,
-        classifier=spec.classifier,
-        C=spec.C,
-        distance_multiplier=spec.distance_multiplier,
-        max_confidence_threshold=spec.max_confidence_threshold,
-        cv=spec.cv,
-        random_state=spec.random_state,
-    )
+    return functools.partial(CBALearner, **learner_params(cfg.scenario.robot(cfg.robot_id)))
 
 
 WORLD_LOST = "world was unreachable while the action ran; abandoned"
@@ -91,7 +102,7 @@ def on_world_back(agent: RobotAgent) -> None:
         log.warning("robot %s abandoned its action in flight", agent.rid)
     if agent.request is not None:
         request_id = agent.request.request_id
-        agent._close_request("withdrawn")  # no public API in RobotAgent yet (docs/faults.md)
+        agent.withdraw_request()
         agent.publish_status()
         log.warning("robot %s withdrew request %d; it asks again if unsure", agent.rid, request_id)
 
@@ -125,8 +136,9 @@ def run(cfg: RobotConfig, stop: threading.Event | None = None) -> None:
     """Run one robot until ``stop`` is set."""
     stop = stop or threading.Event()
     spec = cfg.scenario.robot(cfg.robot_id)
+    check_learner(spec, f"robots[{cfg.scenario.robot_ids.index(spec.id)}].learner")
     store = DemoStore(cfg.database, cfg.scenario.state_names(cfg.robot_id))
-    learner = BackgroundLearner(make_learner_factory(cfg), fit_in=spec.learner.fit_in)
+    learner = BackgroundLearner(make_learner_factory(cfg), fit_in=spec.fit_in)
     try:
         with ZenohTransport(cfg.network) as transport:
             agent = RobotAgent(

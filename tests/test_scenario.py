@@ -52,7 +52,7 @@ _DELETE = object()
         ("robots.0.features.o", ["R", "R"], "robots[0].features.o"),
         ("robots.0.features.x", ["R"], "robots[0].features.x"),
         ("robots.0.actions.p", "SortLeft", "robots[0].actions.p"),
-        ("robots.0.learner", {"classifier": "tree"}, "robots[0].learner.classifier"),
+        ("robots.0.learner", {"fit_in": "gpu"}, "robots[0].learner.fit_in"),
         ("robots.0.ask_after", -1.0, "robots[0].ask_after"),
         ("robots.0.withdraw_after", -0.5, "robots[0].withdraw_after"),
         ("teacher.selection", "psychic", "teacher.selection"),
