@@ -5,72 +5,24 @@ from __future__ import annotations
 
 import json
 import signal
-import sqlite3
-import threading
-from pathlib import Path
 
-import numpy as np
 import pytest
 
-from protocol.keys import KeyKind, Keys
-from protocol.messages import DemoAck, Status, decode
+from protocol.keys import Keys
 from protocol.scenario import load_scenario
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
-from robot_agent.node import RobotConfig, make_learner_factory
-from tests.conftest import exit_code, free_port, wait_until
+from tests.fixtures.durability import (
+    Recorder,
+    assert_same_decisions,
+    offline_policy,
+    stored_demo_ids,
+)
+from tests.fixtures.processes import exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
 TASK1 = "world_sim/tasks/ballsort/scenarios/task1.toml"
-
-
-class Recorder:
-    """Test-side subscriber: every acknowledgement and status, by robot."""
-
-    def __init__(self, keys: Keys) -> None:
-        self.keys = keys
-        self.acked: dict[str, list[str]] = {"A": [], "B": []}
-        self.status: dict[str, list[Status]] = {"A": [], "B": []}
-        self.lock = threading.Lock()
-
-    def __call__(self, key: str, payload: bytes) -> None:
-        parsed = self.keys.parse(key)
-        body = decode(payload).body
-        with self.lock:
-            if parsed.kind is KeyKind.ACK and isinstance(body, DemoAck) and body.stored:
-                self.acked[parsed.owner].append(body.demo_id)
-            elif parsed.kind is KeyKind.STATUS and isinstance(body, Status):
-                self.status[parsed.owner].append(body)
-
-
-def stored_demo_ids(db: Path) -> list[str]:
-    with sqlite3.connect(f"file:{db}?mode=ro", uri=True) as conn:
-        return [r[0] for r in conn.execute("SELECT demo_id FROM demos ORDER BY seq")]
-
-
-def offline_policy(db: Path, scenario, rid: str, first: int | None = None):
-    """The policy a robot process fits from this database (or its first ``first`` rows)."""
-    with sqlite3.connect(f"file:{db}?mode=ro", uri=True) as conn:
-        rows = conn.execute("SELECT state, action FROM demos ORDER BY seq").fetchall()
-    rows = rows[:first] if first is not None else rows
-    X = np.array([json.loads(s) for s, _ in rows])
-    y = [a for _, a in rows]
-    cfg = RobotConfig(scenario, rid, SessionConfig(session=scenario.session))
-    return make_learner_factory(cfg)().fit(X, y), len(rows)
-
-
-def assert_same_decisions(statuses: list[Status], policy, size: int) -> int:
-    """Every logged decision made by a policy of ``size`` demos is the offline one's."""
-    checked = 0
-    for s in statuses:
-        if s.policy_size != size or not s.state:
-            continue
-        d = policy.decide(np.array(s.state))
-        assert (d.action or "", d.reason.value) == (s.proposed, s.reason), s
-        assert d.confidence == pytest.approx(s.confidence, abs=1e-9)
-        checked += 1
-    return checked
 
 
 def test_sigkill_mid_learning_loses_nothing_and_resumes_the_same_policy(

@@ -24,7 +24,7 @@ from protocol.keys import Keys
 from protocol.messages import WorldSnapshot, encode
 from protocol.scenario import load_scenario
 from teacher_hub.oracles import acceptable_actions
-from tests.test_viewer import read_rrd
+from tests.fixtures.rerun import read_rrd
 from world_sim.tasks.beacon.oracle import ANGLE_TOLERANCE, EARLY_TURN_SLACK, beacon_homing
 from world_sim.tasks.beacon.world import (
     ACTIONS,

@@ -7,9 +7,7 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import sys
 import time
-from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
@@ -39,51 +37,11 @@ from protocol.messages import (
 from protocol.scenario import load_scenario
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
-from tests.conftest import REPO, exit_code, free_port, wait_until
+from tests.fixtures.processes import REPO, exit_code, free_port, wait_until
+from tests.fixtures.rerun import RERUN, Rows, read_rrd, scalars, texts
 from world_sim.tasks.ballsort.world import BallSortParams, BallSortWorld
 
 TASK1 = REPO / "world_sim/tasks/ballsort/scenarios/task1.toml"
-RERUN = Path(sys.executable).parent / "rerun"
-
-Rows = dict[str, list[tuple[float, dict[str, Any]]]]
-
-
-# -- reading a recording back -----------------------------------------------------------------
-
-
-def read_rrd(path: Path) -> tuple[Rows, dict[str, dict[str, Any]]]:
-    """Every temporal row by entity, as (sim seconds, {component: value}), and the static
-    components by entity."""
-    rows: Rows = defaultdict(list)
-    static: dict[str, dict[str, Any]] = defaultdict(dict)
-    for chunk in RrdReader(path).store().stream().to_chunks():
-        batch = chunk.to_record_batch()
-        names = [
-            n
-            for n in batch.schema.names
-            if n not in ("rerun.controls.RowId", "log_time", "sim_time")
-        ]
-        columns = {n: batch.column(n).to_pylist() for n in names}
-        if chunk.is_static:
-            for n in names:
-                static[chunk.entity_path][n] = columns[n][-1]
-            continue
-        if "sim_time" not in batch.schema.names:
-            continue
-        times = batch.column("sim_time").cast("int64").to_pylist()  # duration in ns
-        for i, t in enumerate(times):
-            rows[chunk.entity_path].append((t / 1e9, {n: columns[n][i] for n in names}))
-    for entity_rows in rows.values():
-        entity_rows.sort(key=lambda row: row[0])
-    return rows, static
-
-
-def texts(rows: Rows, entity: str) -> list[str]:
-    return [text for _, row in rows.get(entity, []) for text in row.get("TextLog:text") or []]
-
-
-def scalars(rows: Rows, entity: str) -> list[list[float]]:
-    return [row["Scalars:scalars"] for _, row in rows.get(entity, []) if "Scalars:scalars" in row]
 
 
 def _read(path: Path) -> str:

@@ -15,7 +15,7 @@ from protocol.keys import Keys
 from protocol.messages import PROTOCOL_VERSION, Clock, encode
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
-from tests.conftest import REPO, exit_code, free_port, wait_until
+from tests.fixtures.processes import REPO, exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 

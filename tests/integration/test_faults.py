@@ -13,251 +13,50 @@ from __future__ import annotations
 
 import json
 import re
-import signal
 import sqlite3
-import subprocess
 import sys
-import threading
 import time
-from collections import Counter, defaultdict
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-import psutil
 import pytest
 
 from deploy.launcher import RestartPolicy
-from protocol.errors import ConfigError, FlexmlfdError
+from protocol.errors import ConfigError
 from protocol.keys import KeyKind, Keys
 from protocol.messages import (
     ActionCommand,
-    ActionDone,
-    Clock,
-    DemoAck,
-    Demonstration,
-    Request,
     Status,
-    decode,
 )
 from protocol.scenario import load_scenario
-from protocol.session import SessionConfig
-from protocol.transport import ZenohTransport
-from tests.conftest import REPO, Processes, exit_code, free_port, wait_until
-from tests.test_durability import assert_same_decisions, offline_policy
+from tests.fixtures.durability import assert_same_decisions, offline_policy
+from tests.fixtures.faults import (
+    LEASE_MS,
+    ROBOTS,
+    SPEED,
+    TOTAL,
+    Logs,
+    Probe,
+    Recording,
+    account,
+    assert_completed_and_consistent,
+    child,
+    fault_configs,
+    probe_net,
+    quick_task1,
+    read,
+    sigkill,
+    stored,
+    switch_port,
+    until,
+    up,
+)
+from tests.fixtures.processes import REPO, exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
-TASK1 = REPO / "world_sim/tasks/ballsort/scenarios/task1.toml"
-ROBOTS = ("A", "B")
-SPEED = 20
-
 
 # -- scenario and processes -----------------------------------------------------------------
-
-
-def quick_task1(tmp_path: Path, mode: str = "peer") -> Path:
-    """Task 1, shortened: two clean episodes to learn, one to evaluate."""
-    text = TASK1.read_text()
-    for old, new in (
-        ("clean_episodes = 3", "clean_episodes = 2"),
-        ("eval_episodes = 2", "eval_episodes = 1"),
-        ("router = true", f'router = true\nmode = "{mode}"'),
-    ):
-        assert old in text, old
-        text = text.replace(old, new)
-    path = tmp_path / f"task1-quick-{mode}.toml"
-    path.write_text(text)
-    return path
-
-
-def up(
-    processes: Processes,
-    scenario: Path,
-    session: str,
-    data: Path,
-    port: int,
-    *,
-    speed: float = SPEED,
-    restart: str = "robot",
-    backoff: float = 0.5,
-    max_restarts: int = 3,
-) -> subprocess.Popen:
-    return processes.up(
-        "up",
-        str(scenario),
-        session=session,
-        data_dir=data,
-        port=port,
-        speed=speed,
-        timeout=400,
-        extra=(
-            "--restart",
-            restart,
-            "--restart-backoff",
-            str(backoff),
-            "--max-restarts",
-            str(max_restarts),
-        ),
-    )
-
-
-def child(up_proc: subprocess.Popen, name: str) -> psutil.Process | None:
-    """The launcher's live child process ``name`` (robot-A, hub, world, router), if any."""
-    try:
-        kids = psutil.Process(up_proc.pid).children()
-    except psutil.NoSuchProcess:
-        return None
-    for kid in kids:
-        try:
-            cmd = kid.cmdline()
-        except psutil.Error:
-            continue
-        if len(cmd) < 4 or cmd[1:3] != ["-m", "deploy.cli"]:
-            continue
-        role = cmd[3]
-        if role == "robot" and "--id" in cmd:
-            role = f"robot-{cmd[cmd.index('--id') + 1]}"
-        if role == name and kid.status() != psutil.STATUS_ZOMBIE:
-            return kid
-    return None
-
-
-def sigkill(proc: psutil.Process) -> float:
-    """Kill ``proc``, wait until it is gone; returns the (monotonic) time of the kill."""
-    at = time.monotonic()
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(10)
-    return at
-
-
-def read(path: Path) -> str:
-    return path.read_text(errors="replace") if path.exists() else ""
-
-
-def stored(db: Path) -> list[str]:
-    """Demonstration ids in a robot's database, in order."""
-    with sqlite3.connect(f"file:{db}?mode=ro", uri=True) as conn:
-        return [r[0] for r in conn.execute("SELECT demo_id FROM demos ORDER BY seq")]
-
-
-# -- the probe ------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Seen:
-    at: float  # test's monotonic clock
-    sim: float  # the envelope's time
-    body: Any
-
-
-class Probe:
-    """Records, by robot, what the fault assertions look at (from zenoh's thread)."""
-
-    KINDS = {
-        KeyKind.ACK: DemoAck,
-        KeyKind.DEMO: Demonstration,
-        KeyKind.REQUEST: Request,
-        KeyKind.STATUS: Status,
-        KeyKind.ACT: ActionCommand,
-        KeyKind.ACT_DONE: ActionDone,
-    }
-
-    def __init__(self, keys: Keys, net: SessionConfig) -> None:
-        self.keys = keys
-        self.lock = threading.Lock()
-        self.seen: dict[tuple[KeyKind, str], list[Seen]] = defaultdict(list)
-        self.clock: list[Seen] = []
-        self.tokens: list[tuple[float, str, bool]] = []
-        self.transport = ZenohTransport(net)
-        for suffix in ("ack", "demo", "request", "status", "act", "act/done"):
-            self.transport.subscribe(keys.all_robots(suffix), self._on_sample)
-        self.transport.subscribe(keys.clock, self._on_sample)
-        for expr in (keys.all_robot_tokens, keys.all_hub_tokens, keys.world_token):
-            self.transport.watch_liveliness(expr, self._on_token)
-
-    def close(self) -> None:
-        self.transport.close()
-
-    def _on_token(self, key: str, alive: bool) -> None:
-        with self.lock:
-            self.tokens.append((time.monotonic(), key.removeprefix(self.keys.root + "/"), alive))
-
-    def _on_sample(self, key: str, payload: bytes) -> None:
-        try:
-            parsed = self.keys.parse(key)
-            env = decode(payload)
-        except FlexmlfdError:
-            return
-        seen = Seen(time.monotonic(), env.time, env.body)
-        with self.lock:
-            if parsed.kind is KeyKind.CLOCK and isinstance(env.body, Clock):
-                self.clock.append(seen)
-            elif isinstance(env.body, self.KINDS.get(parsed.kind, ())):
-                self.seen[(parsed.kind, parsed.owner)].append(seen)
-
-    def get(self, kind: KeyKind, rid: str, since: float = 0.0) -> list[Any]:
-        with self.lock:
-            return [s.body for s in self.seen[(kind, rid)] if s.at >= since]
-
-    def timed(self, kind: KeyKind, rid: str) -> list[Seen]:
-        with self.lock:
-            return list(self.seen[(kind, rid)])
-
-    def acked(self, rid: str) -> list[str]:
-        """Ids of the demonstrations ``rid`` acknowledged as stored."""
-        return [a.demo_id for a in self.get(KeyKind.ACK, rid) if a.stored]
-
-    def n_acked(self) -> int:
-        return sum(len(self.acked(r)) for r in ROBOTS)
-
-    def open_request(self, rid: str) -> int | None:
-        """The robot's open request id as its request messages tell, or None."""
-        reqs = self.get(KeyKind.REQUEST, rid)
-        return reqs[-1].request_id if reqs and reqs[-1].open else None
-
-    def token(self, name: str) -> list[tuple[float, bool]]:
-        with self.lock:
-            return [(t, alive) for t, key, alive in self.tokens if key == name]
-
-    def last_clock(self) -> Seen | None:
-        with self.lock:
-            return self.clock[-1] if self.clock else None
-
-
-def probe_net(session: str, port: int, mode: str = "peer") -> SessionConfig:
-    return SessionConfig(
-        session=session, mode=mode, connect=(f"tcp/127.0.0.1:{port}",), multicast=False
-    )
-
-
-def until(cond: Callable[[], bool], timeout: float, what: str, log: Callable[[], str]) -> None:
-    assert wait_until(cond, timeout, interval=0.005), f"timed out waiting for {what}\n{log()}"
-
-
-class Logs:
-    """The launcher's output and its children's logs (DATA_DIR/logs/NAME.log)."""
-
-    def __init__(self, processes: Processes, data: Path) -> None:
-        self.processes, self.data = processes, data
-
-    def up(self) -> str:
-        return self.processes.log("up")
-
-    def of(self, name: str) -> Callable[[], str]:
-        return lambda: read(self.data / "logs" / f"{name}.log")
-
-
-# -- what every fault test checks at the end ------------------------------------------------
-
-_TOTAL: Counter[str] = Counter()  # over every fault test of this run (issue 8 asks for it)
-
-
-def account(acked: list[str], on_disk: list[str]) -> None:
-    _TOTAL["acknowledged"] += len(acked)
-    _TOTAL["present"] += len(set(acked) & set(on_disk))
-    _TOTAL["stored"] += len(on_disk)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -265,10 +64,10 @@ def _print_total(request):
     """After all fault tests: how many acknowledged demonstrations, and how many of them
     are in the robots' databases."""
     yield
-    if _TOTAL["acknowledged"]:
+    if TOTAL["acknowledged"]:
         line = (
-            f"fault tests: {_TOTAL['present']} of {_TOTAL['acknowledged']} acknowledged "
-            f"demonstrations are in the robots' databases ({_TOTAL['stored']} stored in all)"
+            f"fault tests: {TOTAL['present']} of {TOTAL['acknowledged']} acknowledged "
+            f"demonstrations are in the robots' databases ({TOTAL['stored']} stored in all)"
         )
         reporter = request.config.pluginmanager.get_plugin("terminalreporter")
         if reporter is not None:
@@ -276,48 +75,6 @@ def _print_total(request):
             reporter.write_line(line)
         else:
             print(line)
-
-
-def assert_completed_and_consistent(
-    data: Path, probe: Probe, exact: set[str] = frozenset(ROBOTS), one_hub: bool = True
-) -> dict:
-    """The session learned to completion and nothing acknowledged is lost.
-
-    Every acknowledgement the probe saw is in the robot's database, stored once. For the
-    robots in ``exact`` the database holds exactly what was acknowledged and the hub's
-    count equals it; for another (its process or its link died with a demonstration in
-    flight) the hub's count is a lower bound and the gap is at most what the hub still
-    has unacknowledged. (A restarted hub counts only what it sent itself: ``one_hub``
-    False leaves its counts to the caller.) Returns the summary."""
-    summary = json.loads((data / "summary.json").read_text())
-    assert summary["phase"] == "done", summary
-    unacked = summary["teacher"]["unacknowledged"]
-    for rid in ROBOTS:
-        r = summary["robots"][rid]
-        assert r["learned"], f"robot {rid} did not learn: {r}"
-        on_disk = stored(data / f"robot-{rid}.sqlite")
-        acked = probe.acked(rid)
-        account(acked, on_disk)
-        assert len(on_disk) == len(set(on_disk)), f"{rid}: a demonstration stored twice"
-        assert set(acked) <= set(on_disk), (
-            f"{rid}: acknowledged, not stored: {set(acked) - set(on_disk)}"
-        )
-        hub = r["demonstrations"] + r["corrections"]
-        robot = r["robot_reported_demos"] + r["robot_reported_corrections"]
-        assert robot == len(on_disk), (rid, r, len(on_disk))
-        if rid in exact:
-            assert set(acked) == set(on_disk), (rid, set(on_disk) - set(acked))
-        if one_hub and rid in exact:
-            assert hub == len(on_disk), (rid, hub, len(on_disk))
-        elif one_hub:
-            assert hub <= len(on_disk) <= hub + unacked, (rid, hub, len(on_disk), unacked)
-        counted = f"hub counted {hub}" if one_hub else f"the last hub counted {hub}"
-        print(
-            f"robot {rid}: {len(acked)} acknowledged (probe), {counted}, "
-            f"{len(on_disk)} in its database, all acknowledged present: "
-            f"{set(acked) <= set(on_disk)}"
-        )
-    return summary
 
 
 # -- the restart policy on its own ----------------------------------------------------------
@@ -654,114 +411,6 @@ def test_router_restart_every_process_reconnects(tmp_path, session_name, process
 
 # -- 4. a network partition of one robot's host ---------------------------------------------
 
-LEASE_MS = 2000  # zenoh lease for the partition test (default 10 s): a silent link is
-# declared dead after it; a killed process is seen at once (TCP reset)
-
-
-def fault_configs(tmp_path: Path) -> tuple[Path, Path]:
-    """Zenoh configs with a short lease and quick reconnection (router, client)."""
-    tx = f"transport: {{ link: {{ tx: {{ lease: {LEASE_MS}, keep_alive: 4 }} }} }}"
-    scouting = "scouting: { multicast: { enabled: false } }"
-    retry = "retry: { period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2 }"
-    router = tmp_path / "router.json5"
-    router.write_text(f'{{ mode: "router", {scouting}, {tx} }}\n')
-    client = tmp_path / "client.json5"
-    client.write_text(
-        f'{{ mode: "client", connect: {{ timeout_ms: 30000, {retry} }}, {scouting}, {tx} }}\n'
-    )
-    return router, client
-
-
-def record(session: str, endpoint: str, config: str, out: str) -> None:
-    """A probe to run inside a lab host (the test's own namespace cannot reach the lab):
-    acknowledgements, requests, status and robot presence, one JSON object a line."""
-    from protocol.runtime import stop_on_signals
-
-    stop = stop_on_signals()
-    keys = Keys(session)
-    lock = threading.Lock()
-    sink = Path(out).open("a", buffering=1)  # noqa: SIM115 (closed at the end)
-
-    def write(row: dict) -> None:
-        with lock:
-            sink.write(json.dumps({"at": time.monotonic(), **row}) + "\n")
-
-    def on_sample(key: str, payload: bytes) -> None:
-        try:
-            parsed, env = keys.parse(key), decode(payload)
-        except FlexmlfdError:
-            return
-        b, row = env.body, {"kind": parsed.kind.value, "robot": parsed.owner, "sim": env.time}
-        if isinstance(b, DemoAck):
-            write(row | {"demo_id": b.demo_id, "stored": b.stored})
-        elif isinstance(b, Request):
-            write(row | {"request_id": b.request_id, "open": b.open, "reason": b.reason})
-        elif isinstance(b, Status):
-            fields = ("mode", "n_demos", "n_corrections", "n_requests", "learned")
-            write(row | {f: getattr(b, f) for f in fields})
-
-    def on_token(key: str, alive: bool) -> None:
-        write({"kind": "token", "key": key.removeprefix(keys.root + "/"), "alive": alive})
-
-    net = SessionConfig(
-        session=session,
-        mode="client",
-        connect=(endpoint,),
-        multicast=False,
-        zenoh_config_file=config,
-    )
-    with ZenohTransport(net) as transport:
-        for suffix in ("ack", "request", "status"):
-            transport.subscribe(keys.all_robots(suffix), on_sample)
-        transport.watch_liveliness(keys.all_robot_tokens, on_token)
-        write({"kind": "ready"})
-        while not stop.wait(0.2):
-            pass
-    sink.close()
-
-
-class Recording:
-    """Reads what :func:`record` writes, incrementally."""
-
-    def __init__(self, path: Path) -> None:
-        self.path, self.rows, self._offset = path, [], 0
-
-    def __call__(self, kind: str = "", robot: str = "", since: float = 0.0) -> list[dict]:
-        if self.path.exists():
-            with self.path.open() as f:
-                f.seek(self._offset)
-                chunk = f.read()
-            complete = chunk[: chunk.rfind("\n") + 1]
-            self._offset += len(complete.encode())
-            self.rows += [json.loads(line) for line in complete.splitlines()]
-        return [
-            r
-            for r in self.rows
-            if (not kind or r["kind"] == kind)
-            and (not robot or r.get("robot") == robot)
-            and r["at"] >= since
-        ]
-
-    def acked(self, rid: str) -> list[str]:
-        return [r["demo_id"] for r in self("ack", rid) if r["stored"]]
-
-    def token(self, name: str, alive: bool, since: float = 0.0) -> float | None:
-        """When token ``name`` first appeared (or vanished) after ``since``; None if not."""
-        rows = self("token", since=since)
-        return next((r["at"] for r in rows if r["key"] == name and r["alive"] is alive), None)
-
-
-def switch_port(lab, host) -> str:
-    """The switch-side name of ``host``'s eth0 veth link (its peer's ifindex)."""
-    from tests.netns import ip
-
-    index = host.run("cat", "/sys/class/net/eth0/iflink").stdout.strip()
-    for line in ip("-n", lab.switch, "-o", "link").splitlines():
-        number, name = line.split(":")[:2]
-        if number.strip() == index:
-            return name.strip().split("@")[0]
-    raise AssertionError(f"no switch port for {host.name}")
-
 
 def test_partitioned_robot_waits_and_rejoins(tmp_path, session_name):
     """Robot A runs on its own host (network namespace); everything else on another.
@@ -771,7 +420,7 @@ def test_partitioned_robot_waits_and_rejoins(tmp_path, session_name):
     and hub declare it gone after the lease while robot B keeps learning. When the link
     returns, A reconnects by itself, the hub sees it online again and the session
     learns to completion."""
-    from tests.netns import Lab, ip
+    from tests.fixtures.netns import Lab, ip
 
     router_cfg, client_cfg = fault_configs(tmp_path)
     logs_dir, data = tmp_path / "logs", tmp_path / "data"
@@ -806,7 +455,7 @@ def test_partitioned_robot_waits_and_rejoins(tmp_path, session_name):
         scenario = str(quick_task1(tmp_path))
         rec_file = tmp_path / "record.jsonl"
         code = (
-            f"from tests.test_faults import record; "
+            f"from tests.fixtures.faults import record; "
             f"record({session_name!r}, {endpoint!r}, {str(client_cfg)!r}, {str(rec_file)!r})"
         )
         start("recorder", core, sys.executable, "-c", code)

@@ -10,7 +10,7 @@ import tomllib
 
 import pytest
 
-from tests.conftest import REPO
+from tests.fixtures.processes import REPO
 
 pytestmark = pytest.mark.integration
 

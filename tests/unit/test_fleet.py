@@ -14,8 +14,8 @@ from protocol.messages import PooledDemo, Status, encode
 from protocol.scenario import load_scenario, scenario_from_dict
 from robot_agent.core import Mode
 from robot_agent.state import StateAssembler
+from tests.fixtures.harness import memory_session
 from tests.fixtures.paths import BEACON
-from tests.harness import memory_session
 
 BEACON3 = Path(BEACON + "beacon3.toml")
 

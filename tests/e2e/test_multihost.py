@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 from rerun.chunk import RrdReader
 
-from tests.conftest import REPO, exit_code, wait_until
-from tests.netns import Host, Lab
+from tests.fixtures.netns import Host, Lab
+from tests.fixtures.processes import REPO, exit_code, wait_until
 
 pytestmark = pytest.mark.integration
 

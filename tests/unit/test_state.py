@@ -13,8 +13,8 @@ from protocol.messages import ActionCommand, CommMessage, SharedUpdate, decode, 
 from protocol.scenario import load_scenario, scenario_from_dict
 from protocol.transport import MemoryTransport
 from robot_agent.state import StateAssembler
+from tests.fixtures.harness import memory_session
 from tests.fixtures.paths import BALLSORT
-from tests.harness import memory_session
 
 BALL = {"R": 200.0, "G": 40.0, "B": 45.0, "Empty": 0.0}
 NONE = {"R": 0.0, "G": 0.0, "B": 0.0, "Empty": 1.0}

@@ -27,7 +27,7 @@ from protocol.session import SessionConfig
 from teacher_hub.core import Phase
 from teacher_hub.node import HubConfig, HubConflictError, HubRuntime
 from teacher_hub.tui import HelpScreen, TeacherApp
-from tests.conftest import REPO, Processes, free_port, wait_until
+from tests.fixtures.processes import REPO, Processes, free_port, wait_until
 from world_sim.tasks.ballsort.oracles import task1
 
 pytestmark = pytest.mark.integration

@@ -30,8 +30,8 @@ from deploy.launcher import wait_for_port
 from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import Demonstration, decode, encode
-from tests.conftest import REPO, exit_code, free_port, wait_until
 from tests.fixtures.paths import BALLSORT
+from tests.fixtures.processes import REPO, exit_code, free_port, wait_until
 
 TASK1 = REPO / BALLSORT / "task1.toml"
 MAKE_CERTS = REPO / "deploy/zenoh/make-certs.sh"

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from protocol.scenario import load_scenario
-from tests.harness import memory_session, oracle_accuracy
+from tests.fixtures.harness import memory_session, oracle_accuracy
 
 
 def _blocks(lang: str) -> list[str]:

@@ -26,8 +26,8 @@ from protocol.scenario import load_scenario
 from protocol.transport import MemoryTransport
 from teacher_hub.node import HubConfig, build_hub
 from teacher_hub.selection import PendingRequest, fifo, get_selection, random_choice
+from tests.fixtures.harness import memory_session, oracle_accuracy
 from tests.fixtures.paths import BALLSORT
-from tests.harness import memory_session, oracle_accuracy
 
 TASK3_SHARED = BALLSORT + "task3-shared.toml"
 

@@ -51,7 +51,7 @@ from protocol.messages import (
 )
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
-from tests.conftest import REPO, exit_code, free_port, wait_until
+from tests.fixtures.processes import REPO, exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 

@@ -8,7 +8,7 @@ import sqlite3
 
 import pytest
 
-from tests.conftest import exit_code, free_port
+from tests.fixtures.processes import exit_code, free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
