@@ -7,6 +7,7 @@ its own code; a failed import is a :class:`ConfigError` naming the scenario fiel
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from typing import Any
 
 from protocol.errors import ConfigError
@@ -30,12 +31,15 @@ def load_object(path: str, field: str) -> Any:
 
 
 def task_module(kind: str, part: str, field: str, *, optional: bool = False) -> Any:
-    """Module ``part`` of the task package ``kind`` (``ballsort`` or ``mypkg.mytask``).
+    """Module ``part`` of the task package ``kind``: a folder of world_sim/tasks
+    (``ballsort``), else any importable package (``mytask``, ``mylab.tasks.mytask``).
 
     With ``optional``, a task package without that module gives None; a module that
     exists but fails to import is still an error.
     """
-    package = kind if "." in kind else f"{TASKS_PACKAGE}.{kind}"
+    package = kind
+    if "." not in kind and importlib.util.find_spec(f"{TASKS_PACKAGE}.{kind}") is not None:
+        package = f"{TASKS_PACKAGE}.{kind}"
     _import(package, field)
     name = f"{package}.{part}"
     if optional and importlib.util.find_spec(name) is None:

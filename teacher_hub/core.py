@@ -412,7 +412,7 @@ class HubCore:
                 expected=right,
                 accepted=list(accepted),
                 phase=phase,
-                head=truth.get("head"),
+                truth=dict(truth),
                 state=dict(state),
             )
         view.note_autonomous(decision_id, action, self.now)

@@ -15,12 +15,12 @@ from protocol.keys import Keys
 from protocol.messages import PROTOCOL_VERSION, Clock, encode
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
+from tests.fixtures.learning import assert_learned
 from tests.fixtures.processes import REPO, exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
 TASK1 = "world_sim/tasks/ballsort/scenarios/task1.toml"
-EVAL_ACCURACY_BAR = 0.95  # autonomous accuracy against the oracle on fresh episodes
 # Task 2's pass-to-the-idle-teammate states are rare, so a robot that passed the learned
 # test may still err in a few evaluation actions. Over real processes at 4fcae55 (40
 # robot-runs, docs/results.md) the scores were 0.88-1.0, median 1.0; a bar of 0.90 would
@@ -41,17 +41,6 @@ def _garbage() -> list[bytes]:
         ),
         encode(Clock(1.0, 1, 0), "world", 1, 0.0),  # valid, but the wrong type for any robot key
     ]
-
-
-def _assert_learned(summary: dict, accuracy_bar: float = EVAL_ACCURACY_BAR) -> None:
-    assert summary["phase"] == "done"
-    for rid, r in summary["robots"].items():
-        assert r["learned"], f"robot {rid} did not learn: {r}"
-        ev = r["autonomous"]["evaluating"]
-        assert ev["ok"] + ev["wrong"] >= 10, f"robot {rid} acted too little in evaluation: {ev}"
-        assert ev["accuracy"] >= accuracy_bar, f"robot {rid}: {ev}"
-        assert r["demonstrations"] == r["robot_reported_demos"] > 0
-        assert r["corrections"] == r["robot_reported_corrections"]
 
 
 def test_up_learns_task1_and_survives_malformed_messages(tmp_path, session_name, processes):
@@ -79,7 +68,7 @@ def test_up_learns_task1_and_survives_malformed_messages(tmp_path, session_name,
         probe.put(keys.root + "/robot/A/bogus", b"x")  # nobody subscribes: nothing to count
         assert exit_code(up, 420) == 0, processes.log("up")
     summary = json.loads((data / "summary.json").read_text())
-    _assert_learned(summary)
+    assert_learned(summary)
     n = len(_garbage())
     assert summary["robots"]["A"]["rejected"] == len(to_robot_a) * n
     assert summary["robots"]["B"]["rejected"] == 0
@@ -121,7 +110,7 @@ def test_processes_started_by_hand_find_each_other(tmp_path, session_name, proce
     processes.start("world", "world", str(scenario), *common, *net)
     assert exit_code(hub, 400) == 0, processes.log("hub")
     summary = json.loads(summary_path.read_text())
-    _assert_learned(summary)
+    assert_learned(summary)
     hub_log = processes.log("hub")
     assert "robot A online" in hub_log and "robot B online" in hub_log
     assert "Summary" in hub_log or "learning time" in hub_log
@@ -178,6 +167,6 @@ def test_collaboration_tasks_learn_over_real_processes(
     )
     assert exit_code(up, 920) == 0, processes.log("up")
     summary = json.loads((data / "summary.json").read_text())
-    _assert_learned(summary, accuracy_bar)
+    assert_learned(summary, accuracy_bar)
     for rid, r in summary["robots"].items():
         assert r["messages_sent"].get(kind, 0) > 0, f"{rid} sent no {kind} message"
