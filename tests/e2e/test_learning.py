@@ -170,3 +170,17 @@ def test_collaboration_tasks_learn_over_real_processes(
     assert_learned(summary, accuracy_bar)
     for rid, r in summary["robots"].items():
         assert r["messages_sent"].get(kind, 0) > 0, f"{rid} sent no {kind} message"
+
+
+def test_a_ring_of_three_stations_with_four_colours_learns(tmp_path, session_name, processes):
+    """Ball sorting generalised: three robots on a ring, four colours, each robot's rule
+    set in the shipped scenario; all three learn and sort fresh balls right."""
+    data = tmp_path / "run"
+    ring = "world_sim/tasks/ballsort/scenarios/ring3-4colours.toml"
+    up = processes.up(
+        "up", ring, session=session_name, data_dir=data, port=free_port(), timeout=400
+    )
+    assert exit_code(up, 420) == 0, processes.log("up")
+    summary = json.loads((data / "summary.json").read_text())
+    assert set(summary["robots"]) == {"A", "B", "C"}
+    assert_learned(summary)

@@ -29,6 +29,7 @@ from teacher_hub.node import HubConfig, HubConflictError, HubRuntime
 from teacher_hub.tui import HelpScreen, TeacherApp
 from tests.fixtures.processes import REPO, Processes, free_port, wait_until
 from world_sim.tasks.ballsort.oracles import task1
+from world_sim.tasks.ballsort.world import DEFAULT_RULES
 
 pytestmark = pytest.mark.integration
 
@@ -431,7 +432,9 @@ def test_tui_in_a_real_terminal(tmp_path, session_name, processes):
         rid = tmux.wait_for(r"robot (A) ─", 10).group(1)
         request = int(tmux.wait_for(r"request\s+#(\d+) open", 90).group(1))
         truth = tmux.wait_for(r"station=(\d)\s+head=(\w+)", 10)
-        action = task1(rid, {"station": int(truth.group(1)), "head": truth.group(2)}, {})
+        station = int(truth.group(1))
+        seen = {"station": station, "head": truth.group(2), "rule": DEFAULT_RULES[station]}
+        action = task1(rid, seen, {})
         key = str(fleet.scenario().robot(rid).actions.names.index(action) + 1)
         tmux("send-keys", "-t", tmux.target, key)
         tmux.wait_for(rf"demonstrated {action} to {rid} \(request #{request}", 20)

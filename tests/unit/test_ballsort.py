@@ -435,6 +435,7 @@ def test_truth_and_snapshot_are_plain_msgpack_data() -> None:
         assert msgpack.unpackb(msgpack.packb(data)) == data
     truth = world.truth("A")
     assert set(truth) == {
+        "rule",
         "station",
         "head",
         "queue",
@@ -502,11 +503,54 @@ def test_bad_param_raises_config_error_naming_the_field(name: str, value: object
     assert str(caught.value).startswith(f"{name}:")
 
 
-@pytest.mark.parametrize("robots", [["A"], ["A", "B", "C"], ["A", "A"], ["A", ""], "AB"])
-def test_world_needs_exactly_two_distinct_robots(robots: object) -> None:
+@pytest.mark.parametrize("robots", [["A"], list("ABCDEFGHI"), ["A", "A"], ["A", ""], "AB"])
+def test_world_needs_two_to_eight_distinct_robots(robots: object) -> None:
     with pytest.raises(ConfigError) as caught:
         BallSortWorld(BallSortParams(), robots)  # type: ignore[arg-type]
     assert caught.value.field == "robots"
+
+
+RING3 = {
+    "A": {"red": "SortLeft", "yellow": "SortRight", "blue": "PassRamp", "green": "PassRamp"},
+    "B": {"blue": "SortLeft", "green": "SortRight", "red": "PassRamp", "yellow": "PassRamp"},
+    "C": {"yellow": "SortLeft", "blue": "SortRight", "red": "PassRamp", "green": "PassRamp"},
+}
+FOUR = ("red", "yellow", "blue", "green")
+
+
+@pytest.mark.parametrize(
+    ("params", "robots", "field"),
+    [
+        ({}, "ABC", "world.params.rules"),  # the default rules are for two stations
+        ({"colours": FOUR}, "AB", "world.params.rules"),  # ... and the default colours
+        ({"colours": FOUR, "rules": {k: RING3[k] for k in "AB"}}, "ABC", "world.params.rules"),
+        (
+            {"colours": FOUR, "rules": {**RING3, "B": {**RING3["B"], "green": "PassRamp"}}},
+            "ABC",
+            "world.params.rules",
+        ),
+        ({"colours": ("red",)}, "AB", "colours"),
+        ({"colours": ("red", "teal")}, "AB", "colours"),
+        ({"colours": FOUR, "rules": {**RING3, "A": {"red": "SortLeft"}}}, "ABC", "rules.A"),
+        ({"colours": FOUR, "rules": {**RING3, "A": {c: "Wait" for c in FOUR}}}, "ABC", "rules.A"),
+    ],
+)
+def test_ring_rules_and_colours_are_checked(params, robots, field) -> None:
+    with pytest.raises(ConfigError) as caught:
+        BallSortWorld(BallSortParams(**params), list(robots))
+    assert caught.value.field == field
+
+
+def test_a_ring_of_three_passes_to_the_next_station_and_sorts_by_each_rule() -> None:
+    world = BallSortWorld(BallSortParams(colours=FOUR, rules=RING3, seed=2), list("ABC"))
+    assert [world.truth(r)["rule"] for r in "ABC"] == [RING3[r] for r in "ABC"]
+    run_until(world, lambda: world.truth("C")["head"] != "none", 600)
+    colour = world.truth("C")["head"]
+    before = len(world.truth("A")["queue"])
+    world.start_action("C", "PassRamp")  # C passes to A, the first station: a ring
+    run_until(world, lambda: len(world.truth("A")["queue"]) > before, 600)
+    assert colour in world.truth("A")["queue"]
+    assert {b["colour"] for b in world.snapshot()["balls"]} <= set(FOUR)
 
 
 def test_world_names_its_params_class_for_the_registry() -> None:

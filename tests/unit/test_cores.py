@@ -28,6 +28,7 @@ from teacher_hub.node import HubConfig, build_hub
 from teacher_hub.selection import PendingRequest, fifo, get_selection, random_choice
 from tests.fixtures.harness import memory_session, oracle_accuracy
 from tests.fixtures.paths import BALLSORT
+from world_sim.tasks.ballsort.world import DEFAULT_RULES
 
 TASK3_SHARED = BALLSORT + "task3-shared.toml"
 
@@ -340,7 +341,7 @@ def test_hub_judges_an_action_on_its_own_decision_state_even_if_done_arrives_fir
             return encode(body, "A", decision_id, 1.0)
 
         def done(decision_id: int, action: str) -> bytes:
-            truth = {"head": "red", "station": 0}
+            truth = {"head": "red", "station": 0, "rule": DEFAULT_RULES[0]}
             body = ActionDone(action, decision_id, "autonomous", True, "", 1.0, truth)
             return encode(body, "world", decision_id, 2.0)
 
@@ -354,7 +355,7 @@ def test_hub_judges_an_action_on_its_own_decision_state_even_if_done_arrives_fir
         assert judged["state"] == dict(zip(features, red, strict=True))
         # an action that ran and achieved nothing is still a decision, and is judged
         hub.handle(keys.status("A"), status(3, (0.0, 0.0, 0.0), "SortLeft"))
-        none = {"head": "none", "station": 0}
+        none = {"head": "none", "station": 0, "rule": DEFAULT_RULES[0]}
         nothing = ActionDone("SortLeft", 3, "autonomous", False, "no ball", 3.0, none)
         hub.handle(keys.act_done("A"), encode(nothing, "world", 3, 4.0))
         last = [r for r in rows if r["kind"] == "judged"][-1]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from world_sim.tasks.ballsort.oracles import task3
+from world_sim.tasks.ballsort.world import DEFAULT_RULES
 
 RED = {"R": 220.0, "G": 40.0, "B": 40.0}
 NONE = {"R": 0.0, "G": 0.0, "B": 0.0}
@@ -47,6 +48,7 @@ A, B = 0, 1  # stations
 )
 def test_task3_teacher_sends_only_what_the_teammate_will_use(robot, station, head, state, expected):
     truth = {"station": station, "head": head, "unsorted": {"red": 1, "blue": 1}}
+    truth["rule"] = DEFAULT_RULES[station]
     assert task3(robot, truth, state) == expected
 
 

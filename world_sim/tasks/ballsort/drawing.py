@@ -18,6 +18,8 @@ BALL_COLOURS = {
     "red": (220, 50, 47),
     "yellow": (232, 196, 32),
     "blue": (38, 100, 220),
+    "green": (50, 160, 70),
+    "purple": (140, 60, 170),
 }
 UNKNOWN_COLOUR = (160, 160, 160)
 RAMP_COLOUR = (200, 200, 200)

@@ -10,19 +10,16 @@ from typing import Any
 
 __all__ = ["PASS_THRESHOLD", "task1", "task2", "task3"]
 
-# Task 1 (PAPER.md §3): A (station 0) sorts red left, yellow right, passes blue;
-# B (station 1) sorts blue left, yellow right, passes red. Empty queue: wait.
-_TASK1 = (
-    {"red": "SortLeft", "yellow": "SortRight", "blue": "PassRamp"},
-    {"blue": "SortLeft", "yellow": "SortRight", "red": "PassRamp"},
-)
+# Task 1: each station sorts and passes by its rule (the world's ``rule`` in the truth:
+# by default A sorts red left, yellow right and passes blue, B sorts blue left, yellow
+# right and passes red). Empty queue: wait.
 
 
 def task1(robot_id: str, truth: Mapping[str, Any], state: Mapping[str, float]) -> str:
     head = truth["head"]
     if head == "none":
         return "Wait"
-    return _TASK1[int(truth["station"])][head]
+    return truth["rule"][head]
 
 
 def _teammate_empty(state: Mapping[str, float]) -> bool:
@@ -50,7 +47,7 @@ def task2(robot_id: str, truth: Mapping[str, Any], state: Mapping[str, float]) -
     more_waiting = state.get("Empty", 1.0) < 0.5
     if more_waiting and _teammate_empty(state) and head in _TEAMMATE_SORTS[station]:
         return "PassRamp"
-    return _TASK1[station][head]
+    return truth["rule"][head]
 
 
 # Task 3 (ordering): SortColor 0 = red (A sorts, B passes everything), 1 = blue (B sorts,
@@ -117,7 +114,7 @@ def task3(robot_id: str, truth: Mapping[str, Any], state: Mapping[str, float]) -
         # both queues empty: nothing is left to examine, the colour's sorter moves on
         return "IncSortColor" if station == phase else "Wait"
     if phase == 2:
-        return _TASK1[station][head]
+        return truth["rule"][head]
     if station != phase:  # not this robot's colour: it passes every ball
         return "PassRamp"
     if head in _TASK3_SORTER[phase]:

@@ -25,13 +25,28 @@ from pymunk import Vec2d
 from protocol.errors import ConfigError, RobotBusyError, UnknownActionError, UnknownRobotError
 from world_sim.world import CompletedAction, check_int, check_real
 
-COLOURS = ("red", "yellow", "blue")
+COLOURS = ("red", "yellow", "blue")  # the default set of ball colours (Tasks 1-3)
 ACTIONS = ("SortLeft", "SortRight", "PassRamp", "Wait", "Leave")
 SENSORS = ("R", "G", "B", "Empty")
 
 #: Mean RGB of each ball's pixels under nominal lighting (0..255).
 BASE_RGB: Mapping[str, tuple[float, float, float]] = MappingProxyType(
-    {"red": (200.0, 45.0, 40.0), "yellow": (215.0, 195.0, 50.0), "blue": (40.0, 70.0, 205.0)}
+    {
+        "red": (200.0, 45.0, 40.0),
+        "yellow": (215.0, 195.0, 50.0),
+        "blue": (40.0, 70.0, 205.0),
+        "green": (45.0, 160.0, 60.0),
+        "purple": (135.0, 50.0, 165.0),
+    }
+)
+PALETTE = tuple(BASE_RGB)  # the colours a scenario may choose from
+SORTING_ACTIONS = ("SortLeft", "SortRight", "PassRamp")  # what a rule does with a ball
+#: Each station's rule when a scenario gives none (two stations, the default colours): the
+#: first sorts red left and yellow right and passes blue; the second sorts blue left and
+#: yellow right and passes red.
+DEFAULT_RULES = (
+    {"red": "SortLeft", "yellow": "SortRight", "blue": "PassRamp"},
+    {"blue": "SortLeft", "yellow": "SortRight", "red": "PassRamp"},
 )
 #: What a robot reads when no ball sits at the head of its queue (PAPER.md: exactly 0,0,0).
 EMPTY_READING: Mapping[str, float] = MappingProxyType({"R": 0.0, "G": 0.0, "B": 0.0, "Empty": 1.0})
@@ -43,6 +58,7 @@ RAMP_SLOPE = math.radians(12.0)
 RAMP_LOW_Y = 0.8  # m, height of the ramp's low end (a table)
 STATION_SPACING = 2.0  # m between stations in x, so drawings never overlap
 MAX_BALLS_PER_STATION = 12
+MAX_STATIONS = 8
 
 _GRAVITY = 9.81
 _DAMPING = 0.6  # share of velocity kept per second: stands in for rolling resistance
@@ -89,9 +105,33 @@ class BallSortParams:
     # "binned": an episode ends when every ball is in a bin; "binned_and_left": and
     # every robot has left (Task 3 ends with both robots leaving)
     episode_end: str = "binned"
+    colours: tuple[str, ...] = COLOURS  # the balls' colours, from PALETTE
+    # robot id -> colour -> SortLeft | SortRight | PassRamp: each station's sorting rule,
+    # given to the teacher's oracle with the truth; empty: DEFAULT_RULES (two stations)
+    rules: Mapping[str, Mapping[str, str]] = field(
+        default_factory=lambda: MappingProxyType({}), hash=False
+    )
 
     def __post_init__(self) -> None:
         check_int("seed", self.seed, low=0)
+        colours = tuple(self.colours) if isinstance(self.colours, list | tuple) else ()
+        if len(colours) < 2 or len(set(colours)) != len(colours):
+            raise ConfigError("colours", f"must be 2 or more distinct colours: {self.colours!r}")
+        stray = [c for c in colours if c not in PALETTE]
+        if stray:
+            raise ConfigError("colours", f"{stray} are not in the palette {PALETTE}")
+        object.__setattr__(self, "colours", colours)
+        if not isinstance(self.rules, Mapping):
+            raise ConfigError("rules", f"must be a table of robot id -> rule, got {self.rules!r}")
+        for rid, rule in self.rules.items():
+            if not isinstance(rule, Mapping) or set(rule) != set(colours):
+                got = sorted(rule) if isinstance(rule, Mapping) else rule
+                raise ConfigError(f"rules.{rid}", f"must map exactly {colours}, got {got!r}")
+            bad = {c: a for c, a in rule.items() if a not in SORTING_ACTIONS}
+            if bad:
+                raise ConfigError(f"rules.{rid}", f"{bad}: actions must be in {SORTING_ACTIONS}")
+        frozen = {rid: MappingProxyType(dict(rule)) for rid, rule in self.rules.items()}
+        object.__setattr__(self, "rules", MappingProxyType(frozen))
         check_real("dt", self.dt, low=0.0, high=0.1, open_low=True)
         check_int("balls_per_station", self.balls_per_station, low=1, high=MAX_BALLS_PER_STATION)
         check_real("noise_sd", self.noise_sd, low=0.0)
@@ -182,19 +222,23 @@ def _xy(v: Vec2d) -> list[float]:
 
 
 class BallSortWorld:
-    """Two stations, worked by ``robot_ids[0]`` and ``robot_ids[1]``, stepped at a fixed dt."""
+    """Stations on a ring, one per robot in scenario order, stepped at a fixed dt; a passed
+    ball goes to the next station's ramp (the last station passes to the first)."""
 
     #: How world_sim.world.create_world builds this world's parameters from a scenario file.
     Params: ClassVar[type[BallSortParams]] = BallSortParams
 
     def __init__(self, params: BallSortParams, robot_ids: Sequence[str]) -> None:
-        if isinstance(robot_ids, str) or len(robot_ids) != 2:
-            raise ConfigError("robots", f"need exactly 2 robot ids, got {robot_ids!r}")
-        if not all(isinstance(r, str) and r for r in robot_ids) or robot_ids[0] == robot_ids[1]:
-            raise ConfigError("robots", f"need 2 distinct non-empty string ids, got {robot_ids!r}")
+        if isinstance(robot_ids, str) or not 2 <= len(robot_ids) <= MAX_STATIONS:
+            raise ConfigError("robots", f"need 2 to {MAX_STATIONS} robots, got {robot_ids!r}")
+        if not all(isinstance(r, str) and r for r in robot_ids) or len(set(robot_ids)) != len(
+            robot_ids
+        ):
+            raise ConfigError("robots", f"need distinct non-empty string ids, got {robot_ids!r}")
         self.params = params
         self.robot_ids: tuple[str, ...] = tuple(robot_ids)
-        spawn_seed, *sensor_seeds = np.random.SeedSequence(params.seed).spawn(3)
+        self.rules = _station_rules(params, self.robot_ids)
+        spawn_seed, *sensor_seeds = np.random.SeedSequence(params.seed).spawn(1 + len(robot_ids))
         # Separate streams: how often a robot looks must change neither the balls nor the
         # teammate's noise.
         self._spawn_rng = np.random.default_rng(spawn_seed)
@@ -288,7 +332,7 @@ class BallSortWorld:
     def truth(self, robot_id: str) -> dict:
         """Ground truth for an oracle, as plain msgpack-friendly data."""
         st = self._station(robot_id)
-        mate = self._stations[1 - st.index]
+        mate = self._next(st)
         queue = self._queue(st)
         head = self._head(st)
         mate_head = self._head(mate)
@@ -305,8 +349,10 @@ class BallSortWorld:
             "episode": self._episode,
             "in_hand": st.in_hand.colour if st.in_hand else "none",
             "unsorted": {
-                c: sum(b.colour == c and b.where != "bin" for b in self._balls) for c in COLOURS
+                c: sum(b.colour == c and b.where != "bin" for b in self._balls)
+                for c in self.params.colours
             },
+            "rule": dict(self.rules[st.index]),
         }
 
     def snapshot(self) -> dict:
@@ -330,7 +376,7 @@ class BallSortWorld:
                     "ramp": [_xy(st.top), _xy(st.bottom)],
                     "head_slot": _xy(st.head_slot),
                     "bins": {
-                        side: {c: sum(b.colour == c for b in balls) for c in COLOURS}
+                        side: {c: sum(b.colour == c for b in balls) for c in self.params.colours}
                         for side, balls in st.bins.items()
                     },
                     "bin_positions": {side: _xy(p) for side, p in st.bin_positions.items()},
@@ -355,6 +401,10 @@ class BallSortWorld:
         }
 
     # -- internals -------------------------------------------------------------------------
+
+    def _next(self, st: _Station) -> _Station:
+        """The station this one passes to (its teammate in the truth)."""
+        return self._stations[(st.index + 1) % len(self._stations)]
 
     def _station(self, robot_id: str) -> _Station:
         try:
@@ -384,7 +434,7 @@ class BallSortWorld:
         if ball is not None:
             if st.action == "PassRamp":
                 ball.where = "pending"
-                self._schedule_drop(self._stations[1 - st.index], ball, self._step)
+                self._schedule_drop(self._next(st), ball, self._step)
             else:
                 ball.where = "bin"
                 st.bins[_BIN_OF[st.action]].append(ball)
@@ -420,16 +470,19 @@ class BallSortWorld:
         self._episode_end = None
         self._balls = []
         n = self.params.balls_per_station
-        colours = self._spawn_rng.integers(len(COLOURS), size=(len(self._stations), n))
-        counts = [n] * len(self._stations)
+        palette = self.params.colours
+        stations = len(self._stations)
+        colours = self._spawn_rng.integers(len(palette), size=(stations, n))
+        counts = [n] * stations
         if self.params.balls_min >= 0:
-            counts = [int(c) for c in self._spawn_rng.integers(self.params.balls_min, n + 1, 2)]
+            drawn = self._spawn_rng.integers(self.params.balls_min, n + 1, stations)
+            counts = [int(c) for c in drawn]
             if not sum(counts):
-                counts[int(self._spawn_rng.integers(2))] = 1  # an episode has a ball
+                counts[int(self._spawn_rng.integers(stations))] = 1  # an episode has a ball
         for st in self._stations:
             st.bins = {"left": [], "right": []}
             for k in range(counts[st.index]):
-                ball = self._new_ball(COLOURS[colours[st.index, k]])
+                ball = self._new_ball(palette[colours[st.index, k]])
                 self._schedule_drop(
                     st, ball, self._step + self._steps(k * self.params.spawn_interval)
                 )
@@ -473,12 +526,37 @@ class BallSortWorld:
     def _hand_position(self, st: _Station) -> Vec2d:
         """A carried ball moves on an arc from the head slot to its destination over the action."""
         if st.action == "PassRamp":
-            target = self._stations[1 - st.index].drop_point
+            target = self._next(st).drop_point
         else:
             target = self._bin_slot(st, _BIN_OF[st.action], len(st.bins[_BIN_OF[st.action]]))
         progress = (self._step - st.started) / (st.ends - st.started)
         lift = _HAND_LIFT * math.sin(math.pi * progress)
         return st.head_slot.interpolate_to(target, progress) + Vec2d(0.0, lift)
+
+
+
+def _station_rules(params: BallSortParams, robot_ids: tuple[str, ...]) -> tuple[dict, ...]:
+    """Each station's rule, in station order; every colour must be sorted somewhere, or
+    its balls would go round the ring for ever."""
+    if not params.rules:
+        if len(robot_ids) != 2 or params.colours != COLOURS:
+            raise ConfigError(
+                "world.params.rules",
+                f"needed for {len(robot_ids)} stations with colours {params.colours}"
+                " (the default rules are for 2 stations and the default colours)",
+            )
+        return tuple(dict(rule) for rule in DEFAULT_RULES)
+    missing = [rid for rid in robot_ids if rid not in params.rules]
+    stray = [rid for rid in params.rules if rid not in robot_ids]
+    if missing or stray:
+        raise ConfigError(
+            "world.params.rules", f"need a rule for each robot: missing {missing}, unknown {stray}"
+        )
+    rules = tuple(dict(params.rules[rid]) for rid in robot_ids)
+    unsorted = [c for c in params.colours if all(rule[c] == "PassRamp" for rule in rules)]
+    if unsorted:
+        raise ConfigError("world.params.rules", f"no station sorts {unsorted}")
+    return rules
 
 
 #: The task package's world (world_sim.world.World).
