@@ -321,18 +321,6 @@ class Traffic:
     rejected_by_reason: Counter[str] = field(default_factory=Counter)
     fetched: int = 0  # query replies (open requests), not counted as traffic
 
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "samples": self.samples,
-            "rejected": self.rejected,
-            "fetched": self.fetched,
-            "by_key": dict(self.by_key),
-            "bytes_by_key": dict(self.bytes_by_key),
-            "by_type": dict(self.by_type),
-            "bytes_by_type": dict(self.bytes_by_type),
-            "rejected_by_reason": dict(self.rejected_by_reason),
-        }
-
 
 @dataclass
 class _RobotView:

@@ -564,18 +564,6 @@ class Scenario:
             zenoh_config_file=net.zenoh_config_file,
         )
 
-    def router_config(self) -> SessionConfig:
-        return SessionConfig(
-            session=self.session,
-            mode="router",
-            listen=(self.network.router_listen,),
-            multicast=False,
-            zenoh_config_file=self.network.zenoh_config_file,
-        )
-
-    def with_overrides(self, **changes: Any) -> Scenario:
-        return dataclasses.replace(self, **changes)
-
 
 def _connectable(listen: str) -> str:
     return listen.replace("0.0.0.0", "127.0.0.1")

@@ -68,19 +68,6 @@ class SessionConfig:
             conf.insert_json5(key, value)
         return conf
 
-    def cli_args(self) -> list[str]:
-        """The command-line flags that reproduce this config (the launcher passes them on)."""
-        args = ["--session", self.session, "--mode", self.mode]
-        for e in self.connect:
-            args += ["--connect", e]
-        for e in self.listen:
-            args += ["--listen", e]
-        if not self.multicast:
-            args.append("--no-multicast")
-        if self.zenoh_config_file:
-            args += ["--zenoh-config", self.zenoh_config_file]
-        return args
-
 
 def add_session_arguments(parser: argparse.ArgumentParser, with_session: bool = True) -> None:
     """Add the shared network flags to a subcommand's parser."""

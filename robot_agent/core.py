@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 import time as _time
 from collections import OrderedDict, deque
 from dataclasses import dataclass, replace
@@ -145,7 +144,6 @@ class RobotAgent:
         self._request_payload: bytes | None = None
         self._awaited_policy = 0  # generation including the newest demonstration
         self._awaited_since = 0.0
-        self._lock = threading.Lock()
         self._restore()
         self._handles: list[Closeable] = []
 

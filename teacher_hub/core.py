@@ -427,12 +427,12 @@ class HubCore:
         sent = self.unacked.pop(ack.demo_id, None)
         if sent is None:
             return
-        if ack.stored:
-            self._record(ack.kind, view.robot_id, action=ack.action, n_demos=ack.n_demos)
         if not ack.stored:
             view.refused += 1
             log.warning("robot %s refused %s: %s", view.robot_id, ack.demo_id, ack.error)
-        elif ack.kind == "request":
+            return
+        self._record(ack.kind, view.robot_id, action=ack.action, n_demos=ack.n_demos)
+        if ack.kind == "request":
             view.demos += 1
         else:
             view.corrections += 1

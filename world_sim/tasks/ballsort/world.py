@@ -534,7 +534,6 @@ class BallSortWorld:
         return st.head_slot.interpolate_to(target, progress) + Vec2d(0.0, lift)
 
 
-
 def _station_rules(params: BallSortParams, robot_ids: tuple[str, ...]) -> tuple[dict, ...]:
     """Each station's rule, in station order; every colour must be sorted somewhere, or
     its balls would go round the ring for ever."""
