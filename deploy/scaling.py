@@ -1,4 +1,4 @@
-"""``flexmlfd scale``: the scalability study of PAPER.md §3 (beacon homing), over real
+"""``flexmlfd scale``: the scalability study of docs/method.md §10 (beacon homing), over real
 processes: for each number of robots N and each learning mode, several trials of
 ``flexmlfd up`` (every robot its own OS process), then tables and plots of each metric
 against N, one line per mode; and a comparison of the teacher's selection functions at

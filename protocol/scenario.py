@@ -135,7 +135,7 @@ def _names(names: tuple[str, ...], group: str) -> None:
 
 @dataclass(frozen=True)
 class FeatureSpec:
-    """State features by group (PAPER.md §2), in state-vector order o, s, c, e, t.
+    """State features by group (docs/method.md §5), in state-vector order o, s, c, e, t.
 
     ``o`` observed and private; ``s`` local, shared with teammates on every change;
     ``c`` local, sent only by communication actions; ``e`` for features of ``c``: the
@@ -456,7 +456,7 @@ START_MODES = ("together", "offset")
 
 @dataclass(frozen=True)
 class LearningSpec:
-    """How a fleet starts learning (PAPER.md §3, teaching many robots).
+    """How a fleet starts learning (docs/method.md §8).
 
     ``together``: every robot starts at once (synchronous start). ``offset``: robots
     start one at a time in scenario order, each once every earlier robot has partial

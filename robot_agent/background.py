@@ -1,4 +1,4 @@
-"""Re-learning off the control loop: a decision never waits for training (DESIGN.md)."""
+"""Re-learning off the control loop: a decision never waits for training."""
 
 from __future__ import annotations
 

@@ -75,7 +75,7 @@ class OpenRequest:
 
 
 class RobotAgent:
-    """Confidence-Based Autonomy for one robot (PAPER.md §1)."""
+    """Confidence-Based Autonomy for one robot (docs/method.md §1-§4)."""
 
     def __init__(
         self,

@@ -1,7 +1,7 @@
 """Confidence-Based Autonomy (CBA) learner: one robot's policy and its autonomy gate.
 
 The learner answers, for the robot's current state, which action the demonstrations
-recommend and whether the robot may take it on its own (PAPER.md §1, Confident
+recommend and whether the robot may take it on its own (docs/method.md §2, Confident
 Execution). The contract follows scikit-learn: hyperparameters are stored untouched in
 ``__init__`` and validated in :meth:`CBALearner.fit`, learned state ends in ``_``.
 """
@@ -423,7 +423,7 @@ class _Policy:
 class CBALearner(BaseEstimator):
     """A CBA policy: classifier, per-boundary confidence thresholds, distance threshold.
 
-    Decision rule (PAPER.md §1): for the state ``x``, the classifier's most probable
+    Decision rule (docs/method.md §1-§4): for the state ``x``, the classifier's most probable
     action and its runner-up name the decision boundary; the robot acts on its own only
     if ``distance <= distance_threshold_`` and ``confidence > threshold of that
     boundary``, otherwise it asks. Distance is checked first: a state far from every

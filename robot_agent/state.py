@@ -1,4 +1,4 @@
-"""State assembly: the robot's state vector from its feature groups (PAPER.md §2).
+"""State assembly: the robot's state vector from its feature groups (docs/method.md §5).
 
 Generic over any scenario: sensor readings by name, derived features (counts of the
 robot's own actions), team-common values, what teammates shared or sent, and what this

@@ -1,4 +1,4 @@
-"""Selection functions f(D): which pending request the teacher serves next (PAPER.md §2)."""
+"""Selection functions f(D): which pending request the teacher serves next (docs/method.md §7)."""
 
 from __future__ import annotations
 

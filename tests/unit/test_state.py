@@ -1,4 +1,4 @@
-"""State assembly from feature groups (PAPER.md §2) for each representation, and the
+"""State assembly from feature groups (docs/method.md §5) for each representation, and the
 messages that carry shared and communicated features between teammates."""
 
 from __future__ import annotations

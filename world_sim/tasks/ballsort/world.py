@@ -1,4 +1,4 @@
-"""Ball-sorting world of PAPER.md §3: two stations whose coloured balls really roll down ramps.
+"""Ball-sorting world (docs/method.md §9): stations whose coloured balls really roll down ramps.
 
 A pure, deterministic simulation (no networking, no rendering) in a 2D side view with
 gravity, in SI units. Each station has a sloped ramp ending at a stopper, where balls
@@ -48,7 +48,7 @@ DEFAULT_RULES = (
     {"red": "SortLeft", "yellow": "SortRight", "blue": "PassRamp"},
     {"blue": "SortLeft", "yellow": "SortRight", "red": "PassRamp"},
 )
-#: What a robot reads when no ball sits at the head of its queue (PAPER.md: exactly 0,0,0).
+#: What a robot reads when no ball sits at the head of its queue (exactly 0,0,0).
 EMPTY_READING: Mapping[str, float] = MappingProxyType({"R": 0.0, "G": 0.0, "B": 0.0, "Empty": 1.0})
 
 BALL_RADIUS = 0.03  # m
@@ -310,7 +310,7 @@ class BallSortWorld:
     def observe(self, robot_id: str) -> dict[str, float]:
         """The robot's camera reading of its head ball: noisy mean RGB, or exactly 0,0,0 if
         none; and ``Empty``: 1.0 when no ball waits on the ramp behind the one it holds
-        at the head (PAPER.md's "own queue empty": a robot holding its last ball has an
+        at the head (the method's "own queue empty": a robot holding its last ball has an
         empty queue, which is what Task 2's passing rule needs)."""
         st = self._station(robot_id)
         head = self._head(st)

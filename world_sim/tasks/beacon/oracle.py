@@ -1,4 +1,4 @@
-"""The scripted teacher's rule for beacon homing (PAPER.md §3), the "standard controller".
+"""The scripted teacher's rule for beacon homing (docs/method.md §10), the "standard controller".
 
 Scenarios name it as ``teacher.oracle = "world_sim.tasks.beacon.oracle:beacon_homing"``.
 """

@@ -1,4 +1,4 @@
-"""Beacon-homing world of PAPER.md §3: robots leave the middle of a floor and park at beacons.
+"""Beacon-homing world (docs/method.md §10): robots leave the middle of a floor and park at beacons.
 
 A pure, deterministic simulation (no networking, no rendering), seen from above, in
 millimetres and seconds. A square arena has three coloured beacons on its walls; N round
@@ -33,7 +33,7 @@ SENSORS = (
     *(f"a{b}" for b in BEACON_IDS),
     "mybeacon",
 )
-#: What a robot reads for a beacon outside its camera's view (PAPER.md: exactly these).
+#: What a robot reads for a beacon outside its camera's view (exactly these).
 OUT_OF_VIEW_DISTANCE = 4000.0
 OUT_OF_VIEW_ANGLE = 1.8
 NOT_AT_BEACON = -1
