@@ -86,12 +86,13 @@ from protocol.messages import (
 )
 from protocol.scenario import Scenario, scenario_from_dict
 from protocol.transport import ZenohTransport
+from world_sim.tasks.ballsort.world import DEFAULT_RULES
 
 RESULTS = RESULTS_DIR / "hub.json"
 FEATURES = ("R", "G", "B")
 ACTIONS = ("SortLeft", "SortRight", "PassRamp", "Wait", "Leave")
 STATE = (201.37, 44.21, 39.84)
-TRUTH = {"head": "red", "station": 0, "queue": ["red", "blue"]}
+TRUTH = {"head": "red", "station": 0, "queue": ["red", "blue"], "rule": DEFAULT_RULES[0]}
 CLOCK_PERIOD = 0.05  # the world's default clock period (sim seconds; speed 1)
 DRAIN = 1.0  # seconds after the window for the last answers to land
 BARE = struct.Struct("<B")  # bare payload header: 1 = a request opened

@@ -197,7 +197,7 @@ from world_sim.tasks.beacon.world import ACTIONS, BEACON_IDS, BeaconParams, Beac
 
 RESULTS = RESULTS_DIR / "scale.json"
 PLOT = REPO / "docs" / "img" / "performance_scale.png"
-BASE_SCENARIO = REPO / "deploy" / "scenarios" / "beacon3.toml"
+BASE_SCENARIO = REPO / "world_sim/tasks/beacon/scenarios/beacon3.toml"
 DEADLINE_MET_TARGET = 0.99
 STRICT_BOUND_S = 0.100
 REAL_TIME_MIN = 0.98  # real-time factor the world must keep

@@ -60,7 +60,7 @@ from protocol.transport import ZenohTransport  # noqa: E402
 from world_sim.tasks.ballsort.world import BallSortParams, BallSortWorld  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results" / "viewer.json"
-SCENARIO = REPO / "deploy" / "scenarios" / "task1.toml"
+SCENARIO = REPO / "world_sim/tasks/ballsort/scenarios/task1.toml"
 LAG_OK = 0.25  # seconds: the bridge kept up
 MSGS_PER_SIM_SECOND = 60  # of the mix below; a session at speed s sends about 60 s msg/s
 
