@@ -164,7 +164,7 @@ def _agent_cycles(
             asked.append(dt)
             continue
         acted.append(dt)
-        done = ActionDone(cmd.action, cmd.decision_id, cmd.mode, True, "", now, {})
+        done = ActionDone(cmd.action, cmd.decision_id, cmd.mode, True, "", now, True)
         agent.handle(done_key, encode(done, "world", 2 * seq + 1, now))
     return acted, asked
 

@@ -118,7 +118,7 @@ class Mix:
             self._msg(k.clock, Clock(20.0, 1, 0), "world", t + 0.05),
             self._msg(k.obs("A"), Observation(w.observe("A"), 1), "world", t),
             self._msg(k.obs("B"), Observation(w.observe("B"), 1), "world", t),
-            self._msg(k.snapshot, WorldSnapshot("ballsort", 1, w.snapshot(), {}), "world", t),
+            self._msg(k.snapshot, WorldSnapshot("ballsort", 1, w.snapshot()), "world", t),
         ]
         phase = i % 10
         if phase in (0, 3, 6):
@@ -127,7 +127,7 @@ class Mix:
         if phase in (1, 6):
             rid = "A" if phase == 1 else "B"
             act = ActionCommand("SortLeft", i, "autonomous", i)
-            done = ActionDone("SortLeft", i, "autonomous", True, "", t, {"head": "red"})
+            done = ActionDone("SortLeft", i, "autonomous", True, "", t, True)
             out.append(self._msg(k.act(rid), act, rid, t))
             out.append(self._msg(k.act_done(rid), done, "world", t))
         if phase in (2, 7):

@@ -24,7 +24,8 @@ The rules, per identity (``S`` is ``flexmlfd/<session>``):
   the scenario's robots), its teacher telemetry ``S/hub/<hid>/teacher`` and token
   ``S/hub/<hid>``, and query ``S/robot/*/request``;
 - ``world`` may publish ``S/robot/<rid>/obs``, ``S/robot/<rid>/act/done``,
-  ``S/world/clock``, ``S/world/snapshot`` and its token ``S/world/alive``;
+  ``S/world/clock``, ``S/world/snapshot``, the simulator-only ``S/sim/truth`` and
+  ``S/sim/robot/<id>/act_truth``, and its token ``S/world/alive``;
 - ``viewer`` publishes nothing; it may query ``S/robot/*/request``;
 - the other routers of a mesh (``--router``) are trusted: they forward their own
   clients' traffic, which their own ACL has checked;
@@ -196,11 +197,12 @@ def access_control(
             ],
         )
     world_keys = [key for rid in fleet.robot_ids for key in (k.obs(rid), k.act_done(rid))]
+    world_keys += [k.ground_truth, *(k.act_truth(rid) for rid in fleet.robot_ids)]
     grant(
         WORLD,
         [
             _rule(
-                "world publishes observations, action results, clock and snapshots",
+                "world publishes observations, action results, clock, snapshots and ground truth",
                 "ingress",
                 ["put"],
                 [*world_keys, k.clock, k.snapshot],
@@ -346,9 +348,9 @@ _HEADER = """\
 def _dumps(obj: Any, indent: int = 0) -> str:
     """JSON, with lists of scalars and small maps kept on one line when they fit."""
     flat = json.dumps(obj)
-    if len(flat) + indent <= 88 and (
-        not isinstance(obj, (dict, list)) or all(not isinstance(v, (dict, list)) for v in obj)
-    ):
+    if not isinstance(obj, (dict, list)):
+        return flat  # a scalar stays on one line however long
+    if len(flat) + indent <= 88 and all(not isinstance(v, (dict, list)) for v in obj):
         return flat
     pad, inner = " " * indent, " " * (indent + 2)
     if isinstance(obj, list):

@@ -40,11 +40,13 @@ from protocol.keys import KeyKind, Keys, ParsedKey, check_id
 from protocol.messages import (
     ActionCommand,
     ActionDone,
+    ActionTruth,
     Clock,
     CommMessage,
     DemoAck,
     Demonstration,
     Envelope,
+    GroundTruth,
     Message,
     Observation,
     PooledDemo,
@@ -86,6 +88,8 @@ EXPECTED: Mapping[KeyKind, type[Message] | None] = {
     KeyKind.COMM: CommMessage,
     KeyKind.GROUP_DEMOS: PooledDemo,
     KeyKind.GROUP_POOL: PooledDemo,
+    KeyKind.GROUND_TRUTH: GroundTruth,
+    KeyKind.ACT_TRUTH: ActionTruth,
 }
 #: Keys a robot publishes: the envelope's sender must be that robot.
 ROBOT_SENT = frozenset(
@@ -94,7 +98,16 @@ ROBOT_SENT = frozenset(
 #: What a robot's status reports as sent and the recording compares with what arrived.
 DELIVERY_TYPES = ("status", "act", "request", "ack", "shared", "comm")
 #: Keys only the world publishes.
-WORLD_SENT = frozenset({KeyKind.OBS, KeyKind.ACT_DONE, KeyKind.CLOCK, KeyKind.SNAPSHOT})
+WORLD_SENT = frozenset(
+    {
+        KeyKind.OBS,
+        KeyKind.ACT_DONE,
+        KeyKind.CLOCK,
+        KeyKind.SNAPSHOT,
+        KeyKind.GROUND_TRUTH,
+        KeyKind.ACT_TRUTH,
+    }
+)
 
 SERIES = {
     "value": (70, 150, 255),
@@ -601,6 +614,8 @@ class ViewerBridge:
                 )
         elif isinstance(body, TeacherStatus):
             self._on_teacher(owner, body)
+        elif isinstance(body, GroundTruth | ActionTruth):
+            pass  # the simulator's answers for the teacher: counted as traffic, not drawn
         else:
             self._event(f"{env.body.TYPE} from {env.sender} on a {kind.value} key")
 

@@ -46,6 +46,8 @@ class KeyKind(StrEnum):
     SNAPSHOT = "world/snapshot"
     GROUP_DEMOS = "group/demos"
     GROUP_POOL = "group/pool"
+    GROUND_TRUTH = "sim/truth"
+    ACT_TRUTH = "sim/act_truth"
 
 
 @dataclass(frozen=True)
@@ -145,6 +147,25 @@ class Keys:
     def snapshot(self) -> str:
         return f"{self.root}/world/snapshot"
 
+    # -- simulator only: a deployment with real robots has no publisher here -------------
+    @property
+    def ground_truth(self) -> str:
+        """Every robot's ground truth, for the scripted teacher (GroundTruth)."""
+        return f"{self.root}/sim/truth"
+
+    def act_truth(self, rid: str) -> str:
+        """The truth a robot's physical action is judged by (ActionTruth)."""
+        return f"{self.root}/sim/robot/{check_id(rid, 'robot id')}/act_truth"
+
+    @property
+    def all_act_truths(self) -> str:
+        return f"{self.root}/sim/robot/*/act_truth"
+
+    @property
+    def all_sim(self) -> str:
+        """Everything the simulator publishes for teachers: ``sim/**``."""
+        return f"{self.root}/sim/**"
+
     def group_demos(self, gid: str) -> str:
         """Demonstrations pooled by the members of a learning group, as they are stored."""
         return f"{self.root}/group/{check_id(gid, 'group id')}/demos"
@@ -201,6 +222,10 @@ def _parse(session: str, key: str) -> ParsedKey:
             return ParsedKey(KeyKind.TEACHER, hid)
     elif head == "world" and rest in (("clock",), ("snapshot",), ("alive",)):
         return ParsedKey(KeyKind(f"world/{rest[0]}"))
+    elif head == "sim" and rest == ("truth",):
+        return ParsedKey(KeyKind.GROUND_TRUTH)
+    elif head == "sim" and len(rest) == 3 and rest[0] == "robot" and rest[2] == "act_truth":
+        return ParsedKey(KeyKind.ACT_TRUTH, check_id(rest[1], "robot id"))
     elif head == "group" and len(rest) == 2 and rest[1] == "demos":
         return ParsedKey(KeyKind.GROUP_DEMOS, check_id(rest[0], "group id"))
     elif head == "group" and len(rest) == 3 and rest[1] == "pool":

@@ -36,7 +36,7 @@ from msgspec import Meta, Raw
 
 from protocol.errors import ProtocolError
 
-PROTOCOL_VERSION = 2  # 2: CommMessage carries the teller's episode
+PROTOCOL_VERSION = 3  # 3: ground truth on simulator-only keys (GroundTruth, ActionTruth)
 MAX_PAYLOAD_BYTES = 1 << 20
 MAX_STR = 256
 MAX_ITEMS = 4096
@@ -552,13 +552,9 @@ class ActionCommand(Message):
 
 class ActionDone(Message):
     """World → robot (and teacher): a physical action finished, or did not happen (ok
-    False): refused at once (a busy robot, an unknown action; ``truth`` empty), or it ran
-    its time with nothing to act on (a sort with no ball at the head; ``truth`` given, so
-    the teacher still judges the decision). The robot moves derived counts only on ok.
-
-    ``truth`` is the oracle's ground truth for the robot when the observation named by
-    the command's ``obs_seq`` was taken (at the start of the action if that is unknown).
-    """
+    False): refused at once (a busy robot, an unknown action; ``ran`` False), or it ran
+    its time with nothing to act on (a sort with no ball at the head; ``ran`` True, so the
+    teacher still judges the decision). The robot moves derived counts only on ok."""
 
     TYPE: ClassVar[str] = "act_done"
     action: Str
@@ -567,7 +563,7 @@ class ActionDone(Message):
     ok: bool
     error: Str
     started_at: Float
-    truth: Json
+    ran: bool
 
 
 class Status(Message):
@@ -679,12 +675,30 @@ class CommMessage(Message):
 
 
 class WorldSnapshot(Message):
-    """World → viewer/teacher: geometry for drawing and per-robot ground truth."""
+    """World → viewer/teacher: what the task's drawing needs (``data``, plain maps)."""
 
     TYPE: ClassVar[str] = "snapshot"
     world: Str
     episode: int
     data: Json
+
+
+class GroundTruth(Message):
+    """Simulator → teacher (simulator-only key): every robot's ground truth now, by robot
+    id, published with each snapshot. The scripted teacher answers requests from it."""
+
+    TYPE: ClassVar[str] = "truth"
+    truth: Json
+
+
+class ActionTruth(Message):
+    """Simulator → teacher (simulator-only key): the ground truth of robot's situation when
+    the observation its decision ``decision_id`` was made on was taken (at the start of
+    the action if that is unknown); the oracle judges the action by it. Sent for every
+    autonomous physical action that ran, before its ``act_done``."""
+
+    TYPE: ClassVar[str] = "act_truth"
+    decision_id: int
     truth: Json
 
 

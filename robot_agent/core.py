@@ -397,7 +397,7 @@ class RobotAgent:
             self.assembler.on_physical_action(done.action)
             self._share_changes()
             self._refresh_state()
-        elif done.truth:  # it ran its time with nothing to act on: a wrong decision
+        elif done.ran:  # it ran its time with nothing to act on: a wrong decision
             log.info("robot %s: %s did not happen: %s", self.rid, done.action, done.error)
         else:
             log.warning("robot %s: world refused %s: %s", self.rid, done.action, done.error)

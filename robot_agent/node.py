@@ -91,7 +91,7 @@ def abandon_action(agent: RobotAgent, reason: str = WORLD_LOST) -> bool:
     cmd = agent.acting
     if cmd is None:
         return False
-    done = ActionDone(cmd.action, cmd.decision_id, cmd.mode, False, reason, agent.now, {})
+    done = ActionDone(cmd.action, cmd.decision_id, cmd.mode, False, reason, agent.now, False)
     agent.handle(agent.keys.act_done(agent.rid), encode(done, "world", 0, agent.now))
     return True
 

@@ -20,9 +20,11 @@ from protocol.channel import Outbox, Rejections
 from protocol.keys import KeyKind, Keys
 from protocol.messages import (
     ActionDone,
+    ActionTruth,
     Clock,
     DemoAck,
     Demonstration,
+    GroundTruth,
     Request,
     Status,
     TeacherStatus,
@@ -37,7 +39,7 @@ log = logging.getLogger(__name__)
 
 TEACHER_STATUS_MIN_GAP = 0.05  # wall seconds between teacher statuses caused by queue changes
 OUTCOME_WAIT = 5.0  # sim seconds to wait for the world's verdict on the last episode
-UNJUDGED_KEPT = 16  # autonomous actions done, awaiting the status of their decision
+UNJUDGED_KEPT = 16  # actions awaiting their end, truth or decision state, per robot
 
 
 class Teacher(Protocol):
@@ -64,6 +66,16 @@ class AutonomousAction:
 
 
 @dataclass
+class PendingJudgment:
+    """An action not judged yet. Its end (act_done) and its ground truth (simulator-only
+    key) come from the world, the state it was decided on from the robot's status: three
+    keys, no order between them."""
+
+    action: str = ""  # set by an autonomous act_done of an action that ran
+    truth: Mapping[str, Any] | None = None
+
+
+@dataclass
 class RobotView:
     """What the hub knows of one robot."""
 
@@ -79,9 +91,7 @@ class RobotView:
     eval_requests: int = 0
     waiting_time: float = 0.0  # sim seconds spent with a request open (idle, waiting)
     decision_states: OrderedDict[int, dict[str, float]] = field(default_factory=OrderedDict)
-    # autonomous actions reported done before the status naming their decision arrived
-    # (world and robot are two publishers: no order between them); judged on its arrival
-    unjudged: OrderedDict[int, ActionDone] = field(default_factory=OrderedDict)
+    unjudged: OrderedDict[int, PendingJudgment] = field(default_factory=OrderedDict)
     sent_at_eval: dict[str, int] = field(default_factory=dict)  # Status.sent as eval began
     sent_after_eval: dict[str, int] = field(default_factory=dict)
     request: Request | None = None  # the open request as the robot sent it (reason, state)
@@ -180,6 +190,8 @@ class HubCore:
         return [k.all_robots(s) for s in ("request", "status", "act/done", "ack")] + [
             k.clock,
             k.snapshot,
+            k.ground_truth,
+            k.all_act_truths,
         ]
 
     def attach(self, on_liveliness: Any) -> None:
@@ -232,8 +244,15 @@ class HubCore:
         if kind is KeyKind.SNAPSHOT:
             env = self.rejections.decode(key, payload, WorldSnapshot)
             if env is not None:
-                self.truth.update(env.body.truth)  # type: ignore[union-attr]
                 self._note_outcomes(env.body.data)  # type: ignore[union-attr]
+            return
+        if kind is KeyKind.GROUND_TRUTH:
+            env = self.rejections.decode(key, payload, GroundTruth)
+            if env is not None and env.sender == "world":
+                truth = env.body.truth  # type: ignore[union-attr]
+                self.truth.update((r, t) for r, t in truth.items() if r in self.robots)
+            elif env is not None:
+                self.rejections.reject(key, f"sender {env.sender!r} may not send ground truth")
             return
         view = self.robots.get(parsed.owner)
         if view is None:
@@ -243,6 +262,7 @@ class HubCore:
             KeyKind.REQUEST: Request,
             KeyKind.STATUS: Status,
             KeyKind.ACT_DONE: ActionDone,
+            KeyKind.ACT_TRUTH: ActionTruth,
             KeyKind.ACK: DemoAck,
         }.get(kind)
         if expected is None:
@@ -250,7 +270,8 @@ class HubCore:
         env = self.rejections.decode(key, payload, expected)
         if env is None:
             return
-        sender_ok = env.sender == ("world" if kind is KeyKind.ACT_DONE else parsed.owner)
+        from_world = kind in (KeyKind.ACT_DONE, KeyKind.ACT_TRUTH)
+        sender_ok = env.sender == ("world" if from_world else parsed.owner)
         if not sender_ok:
             self.rejections.reject(key, f"sender {env.sender!r} may not speak for {parsed.owner}")
             return
@@ -261,6 +282,8 @@ class HubCore:
             self._on_status(view, body)
         elif isinstance(body, ActionDone):
             self._on_action_done(view, body)
+        elif isinstance(body, ActionTruth):
+            self._on_action_truth(view, body)
         elif isinstance(body, DemoAck):
             self._on_ack(view, body)
 
@@ -326,9 +349,8 @@ class HubCore:
         view.remember_decision(status)
         if new_decision and status.mode == "autonomous" and status.action:
             view.note_autonomous(status.decision_id, status.action, self.now)
-        early = view.unjudged.pop(status.decision_id, None) if new_decision else None
-        if early is not None:
-            self._judge(view, early.decision_id, early.action, early.truth, view.state_dict())
+        if new_decision:
+            self._try_judge(view, status.decision_id)
         if (
             new_decision
             and status.mode == "autonomous"
@@ -376,18 +398,40 @@ class HubCore:
             )
 
     def _on_action_done(self, view: RobotView, done: ActionDone) -> None:
-        # An action that ran and achieved nothing (not ok, with the truth it was chosen
-        # in) is judged too: it was a decision. One refused at once has no truth.
-        if done.mode != "autonomous" or not done.truth:
+        # An action that ran and achieved nothing (not ok) is judged too: it was a decision.
+        # One refused at once never ran, and a demonstrated one is the teacher's own.
+        if self.oracle is None:
             return
-        state = view.decision_states.get(done.decision_id)
-        if state is None:  # judged on the decision's own state, never on the one before
-            view.unjudged[done.decision_id] = done
+        if done.mode != "autonomous" or not done.ran:
+            view.unjudged.pop(done.decision_id, None)
+            return
+        self._pending_judgment(view, done.decision_id).action = done.action
+        self._try_judge(view, done.decision_id)
+
+    def _on_action_truth(self, view: RobotView, truth: ActionTruth) -> None:
+        if self.oracle is None:
+            return
+        self._pending_judgment(view, truth.decision_id).truth = truth.truth
+        self._try_judge(view, truth.decision_id)
+
+    def _pending_judgment(self, view: RobotView, decision_id: int) -> PendingJudgment:
+        pending = view.unjudged.get(decision_id)
+        if pending is None:
+            pending = view.unjudged[decision_id] = PendingJudgment()
             while len(view.unjudged) > UNJUDGED_KEPT:
                 lost = view.unjudged.popitem(last=False)[0]
-                log.warning("robot %s: no status for decision %d; not judged", view.robot_id, lost)
+                log.warning("robot %s: decision %d incomplete; not judged", view.robot_id, lost)
+        return pending
+
+    def _try_judge(self, view: RobotView, decision_id: int) -> None:
+        """Judge the action once its end, its truth and its decision's state are all here
+        (judged on the decision's own state, never on the one before)."""
+        pending = view.unjudged.get(decision_id)
+        state = view.decision_states.get(decision_id)
+        if pending is None or not pending.action or pending.truth is None or state is None:
             return
-        self._judge(view, done.decision_id, done.action, done.truth, state)
+        del view.unjudged[decision_id]
+        self._judge(view, decision_id, pending.action, pending.truth, state)
 
     def _judge(
         self,

@@ -26,7 +26,15 @@ from typing import Any
 from protocol.channel import Outbox, Rejections
 from protocol.errors import ConfigError, WorldError
 from protocol.keys import KeyKind, Keys
-from protocol.messages import ActionCommand, ActionDone, Clock, Observation, WorldSnapshot
+from protocol.messages import (
+    ActionCommand,
+    ActionDone,
+    ActionTruth,
+    Clock,
+    GroundTruth,
+    Observation,
+    WorldSnapshot,
+)
 from protocol.scenario import Scenario
 from protocol.session import SessionConfig
 from protocol.transport import Inbox, Transport, ZenohTransport
@@ -155,14 +163,19 @@ class WorldNode:
             truth = self.world.start_action(rid, cmd.action)
         except WorldError as exc:
             log.warning("robot %s: action %s refused: %s", rid, cmd.action, exc)
-            self._send_done(rid, cmd, ok=False, error=str(exc), started=self.time, truth={})
+            self._send_done(rid, cmd, ok=False, error=str(exc), started=self.time, truth=None)
             return
         self._commands[rid] = (cmd, self._obs_truth[rid].get(cmd.obs_seq, truth))
 
     def _send_done(
-        self, rid: str, cmd: ActionCommand, ok: bool, error: str, started: float, truth: dict
+        self, rid: str, cmd: ActionCommand, ok: bool, error: str, started: float, truth: dict | None
     ) -> None:
-        done = ActionDone(cmd.action, cmd.decision_id, cmd.mode, ok, error, started, truth)
+        """Report an action's end; ``truth`` None: refused at once (it never ran). The truth
+        an autonomous action is judged by goes first, on its simulator-only key."""
+        if truth is not None and cmd.mode == "autonomous":
+            self.out.send(self.keys.act_truth(rid), ActionTruth(cmd.decision_id, truth))
+        ran = truth is not None
+        done = ActionDone(cmd.action, cmd.decision_id, cmd.mode, ok, error, started, ran)
         self.out.send(self.keys.act_done(rid), done)
 
     def step(self, clock_file: ClockFile | None = None) -> None:
@@ -217,7 +230,8 @@ class WorldNode:
         data = self.world.snapshot()
         if self.time_offset or self.episode_offset:  # the drawing shows the published clock
             data = {**data, "time": self.time, "episode": self.episode}
-        snap = WorldSnapshot(self.cfg.scenario.world.kind, self.episode, data, truth)
+        self.out.send(self.keys.ground_truth, GroundTruth(truth), reliable=False)
+        snap = WorldSnapshot(self.cfg.scenario.world.kind, self.episode, data)
         self.out.send(self.keys.snapshot, snap, reliable=False)
 
     def close(self) -> None:

@@ -182,7 +182,7 @@ def test_bridge_draws_world_robots_teacher_and_counts_traffic(scenario, tmp_path
     world = BallSortWorld(BallSortParams(seed=3), ("A", "B"))
     for _ in range(120):
         world.step()
-    snap = WorldSnapshot("ballsort", world.episode, world.snapshot(), {})
+    snap = WorldSnapshot("ballsort", world.episode, world.snapshot())
     r.put(k.clock, Clock(1.0, 1, 0), "world", 1, 2.0)
     r.put(k.snapshot, snap, "world", 2, 2.0)
     r.put(k.status("A"), _status(), "A", 1, 2.1)
@@ -255,9 +255,9 @@ def test_bridge_shows_malformed_and_unknown_as_events_not_crashes(scenario, tmp_
     for payload in bad:
         r.bridge.handle(k.status("A"), payload)
     r.bridge.handle(k.root + "/robot/A/bogus", b"x")  # not a flexmlfd key
-    odd = WorldSnapshot("arena", 1, {"beacons": [[0, 1]]}, {})
+    odd = WorldSnapshot("arena", 1, {"beacons": [[0, 1]]})
     r.put(k.snapshot, odd, "world", 2, 5.0)
-    broken = WorldSnapshot("ballsort", 1, {"stations": "none"}, {})  # valid msg, bad data
+    broken = WorldSnapshot("ballsort", 1, {"stations": "none"})  # valid msg, bad data
     r.put(k.snapshot, broken, "world", 3, 5.1)
     r.put(k.status("A"), _status(confidence=0.4), "A", 1, 6.0)  # still listening
     rows, _ = r.read()

@@ -516,7 +516,7 @@ def test_the_viewer_draws_the_beacon_world(session_name: str, tmp_path) -> None:
     world = make_world(5)
     park_and_stop(world, {"r0": 3})
     world.step()
-    snap = WorldSnapshot("beacon", world.episode, world.snapshot(), {})
+    snap = WorldSnapshot("beacon", world.episode, world.snapshot())
     bridge.handle(Keys(session_name).snapshot, encode(snap, "world", 1, 1.0))
     bridge.finish()
     rec.flush()

@@ -324,7 +324,7 @@ def test_task1_learned_in_memory_with_the_scripted_teacher(tmp_path):
 def test_hub_judges_an_action_on_its_own_decision_state_even_if_done_arrives_first(tmp_path):
     """World and robot are two publishers: the world's act/done for decision 2 may reach the
     hub before the robot's status for it. The action is judged on decision 2's state."""
-    from protocol.messages import ActionDone, Status
+    from protocol.messages import ActionDone, ActionTruth, Status
 
     s = memory_session(tmp_path, with_hub=False)
     try:
@@ -340,24 +340,33 @@ def test_hub_judges_an_action_on_its_own_decision_state_even_if_done_arrives_fir
             )  # fmt: skip
             return encode(body, "A", decision_id, 1.0)
 
-        def done(decision_id: int, action: str) -> bytes:
-            truth = {"head": "red", "station": 0, "rule": DEFAULT_RULES[0]}
-            body = ActionDone(action, decision_id, "autonomous", True, "", 1.0, truth)
+        def done(decision_id: int, action: str, ok: bool = True) -> bytes:
+            body = ActionDone(action, decision_id, "autonomous", ok, "", 1.0, True)
             return encode(body, "world", decision_id, 2.0)
+
+        def truth(decision_id: int, head: str) -> bytes:
+            seen = {"head": head, "station": 0, "rule": DEFAULT_RULES[0]}
+            return encode(ActionTruth(decision_id, seen), "world", 100 + decision_id, 2.0)
 
         red, blue = (255.0, 0.0, 0.0), (0.0, 0.0, 255.0)
         hub.handle(keys.status("A"), status(1, blue, "SortRight"))
         hub.handle(keys.act_done("A"), done(2, "SortLeft"))  # before decision 2's status
         assert not [r for r in rows if r["kind"] == "judged"], "not judged on decision 1's state"
         hub.handle(keys.status("A"), status(2, red, "SortLeft"))
+        assert not [r for r in rows if r["kind"] == "judged"], "not judged without its truth"
+        hub.handle(keys.act_truth("A"), truth(2, "red"))  # the truth comes last here
         (judged,) = [r for r in rows if r["kind"] == "judged"]
         assert judged["decision_id"] == 2
         assert judged["state"] == dict(zip(features, red, strict=True))
         # an action that ran and achieved nothing is still a decision, and is judged
         hub.handle(keys.status("A"), status(3, (0.0, 0.0, 0.0), "SortLeft"))
-        none = {"head": "none", "station": 0, "rule": DEFAULT_RULES[0]}
-        nothing = ActionDone("SortLeft", 3, "autonomous", False, "no ball", 3.0, none)
-        hub.handle(keys.act_done("A"), encode(nothing, "world", 3, 4.0))
+        hub.handle(keys.act_truth("A"), truth(3, "none"))
+        hub.handle(keys.act_done("A"), done(3, "SortLeft", ok=False))
+        # ground truth from anyone but the world is refused and counted
+        forged = encode(ActionTruth(4, {"head": "red"}), "A", 9, 5.0)
+        before = hub.rejections.count
+        hub.handle(keys.act_truth("A"), forged)
+        assert hub.rejections.count == before + 1
         last = [r for r in rows if r["kind"] == "judged"][-1]
         assert (last["decision_id"], last["action"], last["expected"]) == (3, "SortLeft", "Wait")
     finally:
@@ -380,7 +389,7 @@ def test_a_derived_count_moves_only_when_the_action_happened(tmp_path):
         def act_and_finish(action: str, ok: bool) -> None:
             agent._execute(action, "demonstrated")
             assert agent.state[count] == before  # not while the action runs
-            done = ActionDone(action, agent.acting.decision_id, "demonstrated", ok, "", 0, {})
+            done = ActionDone(action, agent.acting.decision_id, "demonstrated", ok, "", 0, True)
             agent.handle(keys.act_done("A"), encode(done, "world", 1, agent.now))
 
         before = 0.0
@@ -416,7 +425,7 @@ def test_robot_decides_at_act_done_on_a_newer_observation_only(lone):
 
     def done(at: float) -> None:
         cmd = agent.acting
-        body = ActionDone(cmd.action, cmd.decision_id, cmd.mode, True, "", at - 0.5, {})
+        body = ActionDone(cmd.action, cmd.decision_id, cmd.mode, True, "", at - 0.5, True)
         agent.handle(keys.act_done("A"), encode(body, "world", 10_000, at))
 
     seq = agent.state_seq + 1
