@@ -2,6 +2,9 @@
 
 The core is single-threaded: the process feeds it samples from an Inbox. It never waits
 for learning (re-learning runs in a BackgroundLearner) and never blocks in a handler.
+Its collaborators each do one thing: the request lifecycle (robot_agent.requests),
+group pooling (robot_agent.pooling), learning progress and the offset-start gate
+(robot_agent.progress), the state vector (robot_agent.state).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ import time as _time
 from collections import OrderedDict, deque
 from dataclasses import dataclass, replace
 from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -24,17 +28,20 @@ from protocol.messages import (
     CommMessage,
     DemoAck,
     Demonstration,
+    Envelope,
+    Message,
     Observation,
     PooledDemo,
-    Request,
     SharedUpdate,
     Status,
-    encode,
 )
 from protocol.scenario import LearningSpec, RobotSpec, StopSpec
 from protocol.transport import Closeable, Transport
 from robot_agent.background import BackgroundLearner
 from robot_agent.learner import Decision, Reason
+from robot_agent.pooling import GroupPool
+from robot_agent.progress import LearningProgress, StartGate
+from robot_agent.requests import OpenRequest, RequestLifecycle
 from robot_agent.state import StateAssembler
 from robot_agent.store import DemoStore
 
@@ -65,13 +72,6 @@ class ExecutedDecision:
     action: str
     mode: str
     episode: int
-
-
-@dataclass
-class OpenRequest:
-    request_id: int
-    opened_at: float
-    decision: Decision
 
 
 class RobotAgent:
@@ -107,11 +107,14 @@ class RobotAgent:
         self.rejections = Rejections(f"robot {self.rid}")
         self.learning = learning or LearningSpec()
         self.predecessors = predecessors
-        self._predecessor_autonomy = dict.fromkeys(predecessors, 0.0)
-        self._recent_autonomous: deque[bool] = deque(maxlen=self.learning.window)
+        self.gate = StartGate(self.rid, self.learning, predecessors)
+        self.progress = LearningProgress(stop, self.learning.window)
         self.group = spec.group
-        self._pool_payloads: list[bytes] = []  # own demonstrations, for pool queries
-        self.n_pooled = 0
+        self.pool = (
+            GroupPool(self.rid, self.group, keys, self.out, self.features, self.actions)
+            if self.group
+            else None
+        )
         self.mode = Mode.HELD if predecessors else Mode.STARTING
         self.state: np.ndarray | None = None
         self.state_time = -math.inf
@@ -127,23 +130,22 @@ class RobotAgent:
         self.last_action = ""
         first_id = (store.begin_run() - 1) * RUN_ID_STRIDE  # ids never repeat across restarts
         self._decision_seq = first_id
-        self._request_seq = first_id
-        self.request: OpenRequest | None = None
+        self.requests = RequestLifecycle(
+            self.rid, keys, self.out, self.features, self.actions, first_id
+        )
         self.acting: ActionCommand | None = None
         self._acting_done_at = -math.inf
         self.history: OrderedDict[int, ExecutedDecision] = OrderedDict()
         self._history_size = history
-        self.n_requests = 0
         self._next_status = 0.0
-        # learning-complete bookkeeping (per episode)
-        self._episode_dirty = False
-        self._episode_autonomous = 0
-        self.clean_streak = 0
-        self._learned = False
-        self._streak_first_episode = 0
-        self._request_payload: bytes | None = None
         self._awaited_policy = 0  # generation including the newest demonstration
         self._awaited_since = 0.0
+        # what each key kind of this robot carries, and who handles it (declared once)
+        self._own_keys: dict[KeyKind, tuple[type[Message], Any]] = {
+            KeyKind.OBS: (Observation, self._on_observation),
+            KeyKind.ACT_DONE: (ActionDone, self._on_action_done),
+            KeyKind.DEMO: (Demonstration, self._on_demonstration),
+        }
         self._restore()
         self._handles: list[Closeable] = []
 
@@ -156,10 +158,11 @@ class RobotAgent:
         counts = self.store.counts()
         self.n_demos = counts["request"]
         self.n_corrections = counts["correction"]
-        self.n_pooled = counts.get("pooled", 0)
-        for d in demos:
-            if d.kind != "pooled":
-                self._remember_for_pool(d.demo_id, d.kind, d.action, d.state)
+        if self.pool is not None:
+            self.pool.received = counts.get("pooled", 0)
+            for d in demos:
+                if d.kind != "pooled":
+                    self.pool.remember(d.demo_id, d.kind, d.action, d.state, self.now)
         if demos:
             self.learner.fit_now(np.array(self.X), self.y)
             log.info("robot %s restored %d demonstrations", self.rid, len(demos))
@@ -168,12 +171,14 @@ class RobotAgent:
         """Subscribe to this robot's keys and declare its presence."""
         k, r = self.keys, self.rid
         self._handles = [
-            self.transport.declare_queryable(k.request(r), self._answer_request_query),
+            self.transport.declare_queryable(k.request(r), self.requests.answer_query),
             self.transport.declare_token(k.robot_token(r)),
         ]
-        if self.group:
+        if self.pool is not None:
             self._handles.append(
-                self.transport.declare_queryable(k.group_pool(self.group, r), self._answer_pool)
+                self.transport.declare_queryable(
+                    k.group_pool(self.group, r), self.pool.answer_query
+                )
             )
 
     def subscriptions(self) -> list[str]:
@@ -191,18 +196,37 @@ class RobotAgent:
     def fetch_pool(self, timeout: float = 2.0) -> int:
         """A late joiner asks every group member for the demonstrations it pooled;
         returns how many were new to it."""
-        if not self.group:
+        if self.pool is None:
             return 0
-        replies = self.transport.get(self.keys.group_pool(self.group), timeout=timeout)
+        replies = self.pool.fetch(self.transport, timeout)
         return sum(self._on_pooled(key, payload) for key, payload in replies)
 
-    def _answer_pool(self, _selector: str) -> list[tuple[str, bytes]]:
-        key = self.keys.group_pool(self.group, self.rid)
-        return [(key, p) for p in list(self._pool_payloads)]  # a copy: zenoh's thread
+    # -- compatibility views of the collaborators --------------------------------------------
+    @property
+    def request(self) -> OpenRequest | None:
+        """The open demonstration request, if any."""
+        return self.requests.open_request
 
-    def _answer_request_query(self, _selector: str) -> list[tuple[str, bytes]]:
-        payload = self._request_payload  # one reference read: safe from the zenoh thread
-        return [(self.keys.request(self.rid), payload)] if payload is not None else []
+    @property
+    def n_requests(self) -> int:
+        return self.requests.count
+
+    @property
+    def n_pooled(self) -> int:
+        return self.pool.received if self.pool is not None else 0
+
+    @property
+    def clean_streak(self) -> int:
+        return self.progress.clean_streak
+
+    @property
+    def autonomy(self) -> float:
+        return self.progress.autonomy
+
+    @property
+    def learned(self) -> bool:
+        """Learning is complete (robot_agent.progress.LearningProgress)."""
+        return self.progress.learned
 
     # -- inputs -----------------------------------------------------------------------------
     def handle(self, key: str, payload: bytes) -> None:
@@ -221,7 +245,7 @@ class RobotAgent:
             else:
                 self._on_pooled(key, payload)
             return
-        if parsed.kind is KeyKind.STATUS and parsed.owner in self._predecessor_autonomy:
+        if parsed.kind is KeyKind.STATUS and self.gate.watches(parsed.owner):
             env = self.rejections.decode(key, payload, Status)
             if env is not None:
                 self._on_predecessor(parsed.owner, env.body)  # type: ignore[arg-type]
@@ -229,18 +253,13 @@ class RobotAgent:
         if parsed.owner != self.rid:
             self.rejections.reject(key, f"key {key} is not for robot {self.rid}")
             return
-        if parsed.kind is KeyKind.OBS:
-            env = self.rejections.decode(key, payload, Observation)
-            if env is not None:
-                self._on_observation(env.time, env.seq, env.body)  # type: ignore[arg-type]
-        elif parsed.kind is KeyKind.ACT_DONE:
-            env = self.rejections.decode(key, payload, ActionDone)
-            if env is not None:
-                self._on_action_done(env.time, env.body)  # type: ignore[arg-type]
-        elif parsed.kind is KeyKind.DEMO:
-            env = self.rejections.decode(key, payload, Demonstration)
-            if env is not None:
-                self._on_demonstration(env.time, env.body)  # type: ignore[arg-type]
+        entry = self._own_keys.get(parsed.kind)
+        if entry is None:
+            return
+        expected, handler = entry
+        env = self.rejections.decode(key, payload, expected)
+        if env is not None:
+            handler(env)
 
     def _on_teammate(self, key: str, kind: KeyKind, mate: str, name: str, payload: bytes) -> None:
         """Shared-state updates and communication from teammates land in F_t."""
@@ -283,28 +302,18 @@ class RobotAgent:
 
     def _on_predecessor(self, rid: str, status: Status) -> None:
         """Offset start: begin once every earlier robot has partial autonomy."""
-        self._predecessor_autonomy[rid] = status.autonomy
-        if self.mode is Mode.HELD and all(
-            a >= self.learning.autonomy for a in self._predecessor_autonomy.values()
-        ):
-            log.info("robot %s starts: robots %s have autonomy", self.rid, self.predecessors)
+        if self.gate.report(rid, status.autonomy):
             self.mode = Mode.STARTING
             self.publish_status()
 
     def _on_pooled(self, key: str, payload: bytes) -> bool:
         """A group member's demonstration: learn from it as from one's own (True if new)."""
         env = self.rejections.decode(key, payload, PooledDemo)
-        if env is None:
+        if env is None or self.pool is None:
             return False
         d = env.body
         assert isinstance(d, PooledDemo)
-        if d.origin == self.rid:
-            return False
-        if env.sender != d.origin:
-            self.rejections.reject(key, f"sender {env.sender!r} may not pool for {d.origin!r}")
-            return False
-        if d.features != self.features or d.action not in self.actions:
-            self.rejections.reject(key, f"pooled demonstration {d.demo_id} does not fit this robot")
+        if not self.pool.accept(key, env.sender, d, self.rejections):
             return False
         try:
             new = self.store.add(d.demo_id, "pooled", d.action, d.state, self.now, 0)
@@ -314,26 +323,9 @@ class RobotAgent:
         if new:
             self.X.append(np.asarray(d.state, dtype=float))
             self.y.append(d.action)
-            self.n_pooled += 1
+            self.pool.received += 1
             self.learner.submit(np.array(self.X), list(self.y))
         return new
-
-    def _remember_for_pool(
-        self, demo_id: str, kind: str, action: str, state: tuple[float, ...]
-    ) -> PooledDemo | None:
-        if not self.group:
-            return None
-        msg = PooledDemo(demo_id, self.rid, kind, action, self.features, tuple(state))
-        self._pool_payloads.append(encode(msg, self.rid, 0, self.now))
-        return msg
-
-    @property
-    def autonomy(self) -> float:
-        """Share of the last ``learning.window`` executed decisions that were autonomous,
-        counted only once that many were executed since the last correction (a robot
-        that acts on one demonstration is not yet partially autonomous)."""
-        recent = self._recent_autonomous
-        return sum(recent) / len(recent) if len(recent) == recent.maxlen else 0.0
 
     def _refresh_state(self) -> None:
         if self.assembler.sensors or not self.assembler.sensor_features:
@@ -354,7 +346,9 @@ class RobotAgent:
         for feature, value in self.assembler.shared_changes().items():
             self.out.send(self.keys.shared(self.rid, feature), SharedUpdate(feature, value))
 
-    def _on_observation(self, time: float, seq: int, obs: Observation) -> None:
+    def _on_observation(self, env: Envelope) -> None:
+        time, seq, obs = env.time, env.seq, env.body
+        assert isinstance(obs, Observation)
         missing = [f for f in self.assembler.sensor_features if f not in obs.values]
         if missing:
             self.rejections.reject(self.keys.obs(self.rid), f"observation lacks {missing}")
@@ -386,7 +380,9 @@ class RobotAgent:
             return True
         return _time.monotonic() - self._awaited_since > POLICY_WAIT
 
-    def _on_action_done(self, time: float, done: ActionDone) -> None:
+    def _on_action_done(self, env: Envelope) -> None:
+        time, done = env.time, env.body
+        assert isinstance(done, ActionDone)
         self.now = max(self.now, time)
         if self.acting is None or done.decision_id != self.acting.decision_id:
             return
@@ -414,26 +410,9 @@ class RobotAgent:
             self._maybe_heartbeat()
 
     def _on_new_episode(self, episode: int) -> None:
-        if self.episode > 0 and self._episode_autonomous > 0:
-            if self._episode_dirty:
-                self.clean_streak = 0
-            else:
-                if self.clean_streak == 0:
-                    self._streak_first_episode = self.episode
-                self.clean_streak += 1
-                if self.clean_streak >= self.stop_spec.clean_episodes:
-                    self._learned = True
+        self.progress.end_episode(self.episode, request_open=self.request is not None)
         self.episode = episode
-        self._episode_dirty = self.request is not None
-        self._episode_autonomous = 0
         self.assembler.reset_episode(episode)
-
-    @property
-    def learned(self) -> bool:
-        """Learning is complete once the robot ran ``clean_episodes`` episodes in a row
-        with no request and no correction; it stays so (CBA still asks when unsure), so
-        one unlucky episode of one robot does not restart a fleet's wait."""
-        return self._learned
 
     # -- Confident Execution ----------------------------------------------------------------
     def _decide(self) -> None:
@@ -479,7 +458,7 @@ class RobotAgent:
             assert decision.action is not None
             if self.request is not None:
                 self._close_request("withdrawn")
-            self._episode_autonomous += 1
+            self.progress.autonomous_decision()
             communicated = self._execute(decision.action, "autonomous")
         elif self.request is None and not decision.autonomous and self._may_ask():
             self._open_request(decision)
@@ -513,7 +492,7 @@ class RobotAgent:
             self._decision_seq, tuple(self.state.tolist()), action, mode, self.episode
         )
         self.history[record.decision_id] = record
-        self._recent_autonomous.append(mode == "autonomous")
+        self.progress.executed(mode == "autonomous")
         while len(self.history) > self._history_size:
             self.history.popitem(last=False)
         self.last_action = action
@@ -531,12 +510,10 @@ class RobotAgent:
         return False
 
     def _open_request(self, decision: Decision) -> None:
-        self._request_seq += 1
-        self.n_requests += 1
-        self._episode_dirty = True
-        self.request = OpenRequest(self._request_seq, self.now, decision)
+        assert self.state is not None
+        self.progress.request_opened()
+        self.requests.open(decision, self.state, self.now)
         self.mode = Mode.WAITING
-        self._send_request(open_=True, reason=decision.reason.value)
 
     def withdraw_request(self) -> None:
         """Withdraw the open request (the robot asks again if it is still unsure)."""
@@ -544,44 +521,14 @@ class RobotAgent:
             self._close_request("withdrawn")
 
     def _close_request(self, reason: str) -> None:
-        self._send_request(open_=False, reason=reason)
-        self.request = None
+        assert self.state is not None
+        self.requests.close(reason, self.last_decision, self.state, self.now)
         self.mode = Mode.AUTONOMOUS
 
-    def _send_request(self, open_: bool, reason: str) -> None:
-        assert self.request is not None and self.state is not None
-        d = self.request.decision if open_ else self.last_decision
-        log.info(
-            "robot %s request %d %s (%s) state=%s proposed=%s conf=%.3f/%.3f dist=%.3f/%.3f",
-            self.rid,
-            self.request.request_id,
-            "opened" if open_ else "closed",
-            reason,
-            np.round(self.state, 1).tolist(),
-            d.action,
-            d.confidence,
-            d.confidence_threshold,
-            d.distance,
-            d.distance_threshold,
-        )
-        d = self.request.decision
-        msg = Request(
-            self.request.request_id,
-            open_,
-            reason,
-            self.features,
-            tuple(self.state.tolist()),
-            self.actions,
-            d.action or "",
-            float(d.confidence),
-            self.request.opened_at,
-        )
-        payload = encode(msg, self.rid, 0, self.now)
-        self._request_payload = payload if open_ else None
-        self.out.send(self.keys.request(self.rid), msg)
-
     # -- demonstrations ---------------------------------------------------------------------
-    def _on_demonstration(self, sent_at: float, demo: Demonstration) -> None:
+    def _on_demonstration(self, env: Envelope) -> None:
+        sent_at, demo = env.time, env.body
+        assert isinstance(demo, Demonstration)
         if demo.action not in self.actions:
             self._ack(demo, False, f"unknown action {demo.action!r}", ())
             return
@@ -609,9 +556,10 @@ class RobotAgent:
                 self.n_corrections += 1
             self._awaited_policy = self.learner.submit(np.array(self.X), list(self.y))
             self._awaited_since = _time.monotonic()
-            pooled = self._remember_for_pool(demo.demo_id, demo.kind, demo.action, state)
-            if pooled is not None:
-                self.out.send(self.keys.group_demos(self.group), pooled)
+            if self.pool is not None:
+                self.pool.publish(
+                    self.pool.remember(demo.demo_id, demo.kind, demo.action, state, self.now)
+                )
         self._ack(demo, True, "", state)
         return new
 
@@ -619,7 +567,7 @@ class RobotAgent:
         if demo.demo_id in self.store:  # a resend: acknowledge again, nothing else
             self._ack(demo, True, "", ())
             return
-        if self.request is None or self.request.request_id != demo.request_id:
+        if not self.requests.is_open(demo.request_id):
             self._ack(demo, False, f"request {demo.request_id} is not open", ())
             return
         assert self.state is not None
@@ -636,12 +584,7 @@ class RobotAgent:
             self._ack(demo, False, f"no autonomous decision {demo.decision_id} to correct", ())
             return
         if self._store(demo, record.state, record.decision_id):
-            self._recent_autonomous.clear()
-            if record.episode == self.episode:
-                self._episode_dirty = True
-            elif self.clean_streak and record.episode >= self._streak_first_episode:
-                self.clean_streak = 0  # the streak was not clean after all
-                self._learned = False
+            self.progress.corrected(record.episode, self.episode)
             self.publish_status()
 
     def _ack(self, demo: Demonstration, stored: bool, error: str, state: tuple[float, ...]) -> None:

@@ -1,6 +1,8 @@
 """The teacher hub: robots, the queue of pending requests, routing one teacher's answers
 and corrections, and the teacher's metrics. Frontends (scripted, terminal UI) drive it
-through the same small API (``queue``, ``select``, ``demonstrate``, ``correct``)."""
+through the same small API (``queue``, ``select``, ``demonstrate``, ``correct``).
+Judging, the learning phases and the run's result are an observer fed the same events
+(teacher_hub.evaluation)."""
 
 from __future__ import annotations
 
@@ -9,9 +11,7 @@ import logging
 import math
 import time as _time
 import uuid
-from collections import Counter, OrderedDict
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -25,6 +25,7 @@ from protocol.messages import (
     DemoAck,
     Demonstration,
     GroundTruth,
+    Message,
     Request,
     Status,
     TeacherStatus,
@@ -32,14 +33,14 @@ from protocol.messages import (
 )
 from protocol.scenario import Scenario
 from protocol.transport import Closeable, Transport
-from teacher_hub.oracles import Oracle, acceptable_actions
+from teacher_hub.evaluation import Evaluation
+from teacher_hub.oracles import Oracle
 from teacher_hub.selection import PendingRequest, Selection
+from teacher_hub.views import Phase, RobotView
 
 log = logging.getLogger(__name__)
 
 TEACHER_STATUS_MIN_GAP = 0.05  # wall seconds between teacher statuses caused by queue changes
-OUTCOME_WAIT = 5.0  # sim seconds to wait for the world's verdict on the last episode
-UNJUDGED_KEPT = 16  # actions awaiting their end, truth or decision state, per robot
 
 
 class Teacher(Protocol):
@@ -54,82 +55,6 @@ class Teacher(Protocol):
     ) -> None:
         """An autonomous action was taken (physical: when it ended; communication: when
         it was sent). ``right_action`` is the oracle's answer where the hub has one."""
-
-
-@dataclass(frozen=True)
-class AutonomousAction:
-    """A robot's latest autonomous decision as the hub saw it (what a correction names)."""
-
-    decision_id: int
-    action: str
-    at: float  # hub time when the hub first saw it
-
-
-@dataclass
-class PendingJudgment:
-    """An action not judged yet. Its end (act_done) and its ground truth (simulator-only
-    key) come from the world, the state it was decided on from the robot's status: three
-    keys, no order between them."""
-
-    action: str = ""  # set by an autonomous act_done of an action that ran
-    truth: Mapping[str, Any] | None = None
-
-
-@dataclass
-class RobotView:
-    """What the hub knows of one robot."""
-
-    robot_id: str
-    online: bool = False
-    status: Status | None = None
-    demos: int = 0  # acknowledged requested demonstrations
-    corrections: int = 0  # acknowledged corrections
-    refused: int = 0
-    requests: int = 0
-    learned_at: float | None = None
-    autonomous: Counter[str] = field(default_factory=Counter)  # "<phase>/ok", "<phase>/wrong"
-    eval_requests: int = 0
-    waiting_time: float = 0.0  # sim seconds spent with a request open (idle, waiting)
-    decision_states: OrderedDict[int, dict[str, float]] = field(default_factory=OrderedDict)
-    unjudged: OrderedDict[int, PendingJudgment] = field(default_factory=OrderedDict)
-    sent_at_eval: dict[str, int] = field(default_factory=dict)  # Status.sent as eval began
-    sent_after_eval: dict[str, int] = field(default_factory=dict)
-    request: Request | None = None  # the open request as the robot sent it (reason, state)
-    last_autonomous: AutonomousAction | None = None
-
-    def note_autonomous(self, decision_id: int, action: str, at: float) -> None:
-        last = self.last_autonomous
-        if last is None or decision_id > last.decision_id:
-            self.last_autonomous = AutonomousAction(decision_id, action, at)
-
-    def eval_messages(self, episodes: int) -> dict[str, float]:
-        """Messages sent per evaluation episode, by type (the learned policy at work)."""
-        if not self.sent_after_eval or episodes <= 0:
-            return {}
-        kinds = set(self.sent_after_eval) | set(self.sent_at_eval)
-        return {
-            k: (self.sent_after_eval.get(k, 0) - self.sent_at_eval.get(k, 0)) / episodes
-            for k in sorted(kinds)
-        }
-
-    def state_dict(self) -> dict[str, float]:
-        """The robot's named state at its latest decision."""
-        if self.status is None:
-            return {}
-        return dict(zip(self.status.features, self.status.state, strict=True))
-
-    def remember_decision(self, status: Status, keep: int = 128) -> None:
-        """Keep the state each executed decision saw: the first status naming a decision
-        is the one published as it was executed (later heartbeats repeat the id)."""
-        self.decision_states.setdefault(status.decision_id, self.state_dict())
-        while len(self.decision_states) > keep:
-            self.decision_states.popitem(last=False)
-
-
-class Phase:
-    LEARNING = "learning"
-    EVALUATING = "evaluating"
-    DONE = "done"
 
 
 class HubCore:
@@ -161,10 +86,8 @@ class HubCore:
         self.out = Outbox(transport, hub_id, lambda: self.now)
         self.rejections = Rejections(f"hub {hub_id}")
         self.robots: dict[str, RobotView] = {rid: RobotView(rid) for rid in scenario.robot_ids}
-        self._communication = {r.id: set(r.actions.c) for r in scenario.robots}
         self.pending: dict[str, PendingRequest] = {}
         self.truth: dict[str, Mapping[str, Any]] = {}
-        self.episode_outcomes: dict[int, str] = {}  # episode -> outcome, if the world says
         self.unacked: dict[str, Demonstration] = {}
         self._demo_seq = itertools.count(1)
         self._demo_prefix = f"{hub_id}-{uuid.uuid4().hex[:8]}"
@@ -174,15 +97,28 @@ class HubCore:
         self._queue_area = 0.0
         self._queue_changed_at = 0.0
         self.max_queue = 0
-        self.phase = Phase.LEARNING
-        self.all_learned_at: float | None = None
-        self._learned_episode = 0
-        self._eval_until_episode = 0
-        self._evaluated_at: float | None = None  # sim time the last evaluation episode ended
+        self.evaluation = Evaluation(scenario, oracle, self.robots, self._record, self._judged)
         self._next_teacher_status = 0.0
         self._teacher_status_stale = False
         self._teacher_status_wall = -math.inf
         self._handles: list[Closeable] = []
+        # what each robot key kind carries, who may send it, and who handles it (declared once)
+        self._robot_keys: dict[KeyKind, tuple[type[Message], bool, Any]] = {
+            KeyKind.REQUEST: (Request, False, self._on_request),
+            KeyKind.STATUS: (Status, False, self._on_status),
+            KeyKind.ACK: (DemoAck, False, self._on_ack),
+            KeyKind.ACT_DONE: (ActionDone, True, self.evaluation.on_action_done),
+            KeyKind.ACT_TRUTH: (ActionTruth, True, self.evaluation.on_action_truth),
+        }
+
+    @property
+    def phase(self) -> str:
+        """learning, evaluating or done (teacher_hub.evaluation)."""
+        return self.evaluation.phase
+
+    @property
+    def all_learned_at(self) -> float | None:
+        return self.evaluation.all_learned_at
 
     # -- wiring -----------------------------------------------------------------------------
     def subscriptions(self) -> list[str]:
@@ -244,7 +180,7 @@ class HubCore:
         if kind is KeyKind.SNAPSHOT:
             env = self.rejections.decode(key, payload, WorldSnapshot)
             if env is not None:
-                self._note_outcomes(env.body.data)  # type: ignore[union-attr]
+                self.evaluation.on_outcomes(env.body.data)  # type: ignore[union-attr]
             return
         if kind is KeyKind.GROUND_TRUTH:
             env = self.rejections.decode(key, payload, GroundTruth)
@@ -258,34 +194,17 @@ class HubCore:
         if view is None:
             self.rejections.reject(key, f"robot {parsed.owner!r} is not in the scenario")
             return
-        expected = {
-            KeyKind.REQUEST: Request,
-            KeyKind.STATUS: Status,
-            KeyKind.ACT_DONE: ActionDone,
-            KeyKind.ACT_TRUTH: ActionTruth,
-            KeyKind.ACK: DemoAck,
-        }.get(kind)
-        if expected is None:
+        entry = self._robot_keys.get(kind)
+        if entry is None:
             return
+        expected, from_world, handler = entry
         env = self.rejections.decode(key, payload, expected)
         if env is None:
             return
-        from_world = kind in (KeyKind.ACT_DONE, KeyKind.ACT_TRUTH)
-        sender_ok = env.sender == ("world" if from_world else parsed.owner)
-        if not sender_ok:
+        if env.sender != ("world" if from_world else parsed.owner):
             self.rejections.reject(key, f"sender {env.sender!r} may not speak for {parsed.owner}")
             return
-        body = env.body
-        if isinstance(body, Request):
-            self._on_request(view, body)
-        elif isinstance(body, Status):
-            self._on_status(view, body)
-        elif isinstance(body, ActionDone):
-            self._on_action_done(view, body)
-        elif isinstance(body, ActionTruth):
-            self._on_action_truth(view, body)
-        elif isinstance(body, DemoAck):
-            self._on_ack(view, body)
+        handler(view, env.body)
 
     def _on_clock(self, time: float, clock: Clock) -> None:
         self.now = max(self.now, time)
@@ -293,17 +212,8 @@ class HubCore:
         if self.started_at is None:
             self.started_at = self.now
             self._queue_changed_at = self.now
-        if clock.episode != self.episode:
-            self.episode = clock.episode
-            if self.phase == Phase.EVALUATING and self.episode == self._learned_episode + 1:
-                for v in self.robots.values():
-                    v.sent_at_eval = dict(v.status.sent) if v.status else {}
-            if self.phase == Phase.EVALUATING and self.episode > self._eval_until_episode:
-                self._evaluated_at = self.now
-                for v in self.robots.values():
-                    v.sent_after_eval = dict(v.status.sent) if v.status else {}
-        if self._evaluated_at is not None and self.phase == Phase.EVALUATING:
-            self._maybe_done()
+        self.episode = clock.episode
+        self.evaluation.on_clock(self.now, clock.episode)
         if self.teacher is not None and self.phase != Phase.DONE:
             self.teacher.tick(self)
         if self.now >= self._next_teacher_status or (
@@ -319,8 +229,7 @@ class HubCore:
             if current is not None and current.request_id == req.request_id:
                 return  # already known (recovered twice)
             view.requests += 1
-            if self.phase == Phase.EVALUATING:
-                view.eval_requests += 1
+            self.evaluation.on_request_opened(view)
             view.request = req
             self._set_pending(
                 rid,
@@ -349,22 +258,7 @@ class HubCore:
         view.remember_decision(status)
         if new_decision and status.mode == "autonomous" and status.action:
             view.note_autonomous(status.decision_id, status.action, self.now)
-        if new_decision:
-            self._try_judge(view, status.decision_id)
-        if (
-            new_decision
-            and status.mode == "autonomous"
-            and status.action in self._communication[view.robot_id]
-            and view.robot_id in self.truth
-        ):
-            # communication actions never reach the world: judge them as they are sent
-            self._judge(
-                view,
-                status.decision_id,
-                status.action,
-                self.truth[view.robot_id],
-                view.state_dict(),
-            )
+        self.evaluation.on_status(view, status, new_decision, self.truth.get(view.robot_id))
         self._record(
             "status",
             view.robot_id,
@@ -378,94 +272,10 @@ class HubCore:
             policy_size=status.policy_size,
             learned=status.learned,
         )
-        if status.learned and view.learned_at is None:
-            view.learned_at = self.now
-            log.info("robot %s has learned (t=%.1f)", view.robot_id, self.now)
-        if not status.learned and self.phase == Phase.LEARNING:
-            view.learned_at = None
-        if self.phase == Phase.LEARNING and all(
-            v.learned_at is not None for v in self.robots.values()
-        ):
-            self.all_learned_at = self.now
-            self._learned_episode = self.episode
-            self._eval_until_episode = self.episode + self.scenario.stop.eval_episodes
-            self.phase = Phase.EVALUATING if self.scenario.stop.eval_episodes else Phase.DONE
-            log.info(
-                "all robots learned at t=%.1f; evaluating episodes %d..%d",
-                self.now,
-                self.episode + 1,
-                self._eval_until_episode,
-            )
 
-    def _on_action_done(self, view: RobotView, done: ActionDone) -> None:
-        # An action that ran and achieved nothing (not ok) is judged too: it was a decision.
-        # One refused at once never ran, and a demonstrated one is the teacher's own.
-        if self.oracle is None:
-            return
-        if done.mode != "autonomous" or not done.ran:
-            view.unjudged.pop(done.decision_id, None)
-            return
-        self._pending_judgment(view, done.decision_id).action = done.action
-        self._try_judge(view, done.decision_id)
-
-    def _on_action_truth(self, view: RobotView, truth: ActionTruth) -> None:
-        if self.oracle is None:
-            return
-        self._pending_judgment(view, truth.decision_id).truth = truth.truth
-        self._try_judge(view, truth.decision_id)
-
-    def _pending_judgment(self, view: RobotView, decision_id: int) -> PendingJudgment:
-        pending = view.unjudged.get(decision_id)
-        if pending is None:
-            pending = view.unjudged[decision_id] = PendingJudgment()
-            while len(view.unjudged) > UNJUDGED_KEPT:
-                lost = view.unjudged.popitem(last=False)[0]
-                log.warning("robot %s: decision %d incomplete; not judged", view.robot_id, lost)
-        return pending
-
-    def _try_judge(self, view: RobotView, decision_id: int) -> None:
-        """Judge the action once its end, its truth and its decision's state are all here
-        (judged on the decision's own state, never on the one before)."""
-        pending = view.unjudged.get(decision_id)
-        state = view.decision_states.get(decision_id)
-        if pending is None or not pending.action or pending.truth is None or state is None:
-            return
-        del view.unjudged[decision_id]
-        self._judge(view, decision_id, pending.action, pending.truth, state)
-
-    def _judge(
-        self,
-        view: RobotView,
-        decision_id: int,
-        action: str,
-        truth: Mapping[str, Any],
-        state: Mapping[str, float],
-    ) -> None:
-        """Score an autonomous action against the oracle and let the teacher watch it."""
-        right = None
-        if self.oracle is not None and self.phase != Phase.DONE:
-            accepted = acceptable_actions(self.oracle(view.robot_id, truth, state))
-            right = action if action in accepted else accepted[0]
-            phase = Phase.EVALUATING if self._counts_for_eval() else Phase.LEARNING
-            view.autonomous[f"{phase}/{'ok' if right == action else 'wrong'}"] += 1
-            self._record(
-                "judged",
-                view.robot_id,
-                decision_id=decision_id,
-                action=action,
-                expected=right,
-                accepted=list(accepted),
-                phase=phase,
-                truth=dict(truth),
-                state=dict(state),
-            )
-        view.note_autonomous(decision_id, action, self.now)
+    def _judged(self, view: RobotView, decision_id: int, action: str, right: str | None) -> None:
         if self.teacher is not None:
             self.teacher.on_autonomous_action(self, view.robot_id, decision_id, action, right)
-
-    def _counts_for_eval(self) -> bool:
-        """Evaluation covers whole episodes after the one in which all robots had learned."""
-        return self.phase == Phase.EVALUATING and self.episode > self._learned_episode
 
     def _on_ack(self, view: RobotView, ack: DemoAck) -> None:
         sent = self.unacked.pop(ack.demo_id, None)
@@ -577,26 +387,14 @@ class HubCore:
         elapsed = self.elapsed()
         robots = {}
         for rid, v in self.robots.items():
-            acc = {}
-            for phase in (Phase.LEARNING, Phase.EVALUATING):
-                ok, wrong = v.autonomous[f"{phase}/ok"], v.autonomous[f"{phase}/wrong"]
-                acc[phase] = {
-                    "ok": ok,
-                    "wrong": wrong,
-                    "accuracy": ok / (ok + wrong) if ok + wrong else None,
-                }
             status = v.status
             robots[rid] = {
                 "demonstrations": v.demos,
                 "corrections": v.corrections,
                 "refused": v.refused,
                 "requests": v.requests,
-                "eval_requests": v.eval_requests,
-                "learned": v.learned_at is not None,
-                "learned_at": v.learned_at,
-                "autonomous": acc,
+                **self.evaluation.robot_result(v),
                 "messages_sent": dict(status.sent) if status else {},
-                "eval_messages_per_episode": v.eval_messages(self.scenario.stop.eval_episodes),
                 "rejected": status.rejected if status else 0,
                 "robot_reported_demos": status.n_demos if status else 0,
                 "robot_reported_corrections": status.n_corrections if status else 0,
@@ -625,31 +423,5 @@ class HubCore:
             },
             "hub_rejected": self.rejections.count,
             "world_rejected": self.world_rejected,
-            "eval_outcomes": self._eval_outcomes(),
+            "eval_outcomes": self.evaluation.eval_outcomes(),
         }
-
-    def _note_outcomes(self, data: Any) -> None:
-        """Worlds that judge episodes (beacon homing) list recent outcomes in snapshots."""
-        recent = data.get("outcomes", {}).get("recent", []) if isinstance(data, dict) else []
-        for record in recent:
-            if isinstance(record, dict) and isinstance(record.get("episode"), int):
-                self.episode_outcomes[record["episode"]] = str(record.get("outcome", ""))
-        if self._evaluated_at is not None and self.phase == Phase.EVALUATING:
-            self._maybe_done()
-
-    def _maybe_done(self) -> None:
-        """The last evaluation episode has ended; a world that judges episodes reports its
-        outcome in a snapshot that may come after the clock: wait for it, briefly."""
-        last = self._eval_until_episode
-        judged = not self.episode_outcomes or last in self.episode_outcomes
-        assert self._evaluated_at is not None
-        if judged or self.now - self._evaluated_at >= OUTCOME_WAIT:
-            self.phase = Phase.DONE
-            log.info("evaluation done at t=%.1f", self.now)
-
-    def _eval_outcomes(self) -> dict[str, int]:
-        """How the evaluation episodes ended, for worlds that say (else empty)."""
-        if self.all_learned_at is None:
-            return {}
-        first, last = self._learned_episode + 1, self._eval_until_episode
-        return dict(Counter(o for ep, o in self.episode_outcomes.items() if first <= ep <= last))

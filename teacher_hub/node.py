@@ -24,9 +24,10 @@ from protocol.plugins import load_object
 from protocol.scenario import Scenario
 from protocol.session import SessionConfig
 from protocol.transport import Closeable, Inbox, Transport, ZenohTransport
-from teacher_hub.core import HubCore, Phase
+from teacher_hub.core import HubCore
 from teacher_hub.scripted import ScriptedTeacher
 from teacher_hub.selection import get_selection
+from teacher_hub.views import Phase
 
 log = logging.getLogger(__name__)
 

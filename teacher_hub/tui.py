@@ -32,10 +32,11 @@ from textual.containers import Horizontal
 from textual.screen import ModalScreen
 from textual.widgets import Footer, Static
 
-from teacher_hub.core import AutonomousAction, HubCore, Phase, RobotView
+from teacher_hub.core import HubCore
 from teacher_hub.node import HubConfig, HubRuntime
 from teacher_hub.oracles import acceptable_actions
 from teacher_hub.selection import PendingRequest, Selection, get_selection
+from teacher_hub.views import AutonomousAction, Phase, RobotView
 
 log = logging.getLogger(__name__)
 

@@ -24,9 +24,9 @@ import pytest
 
 from protocol.scenario import Scenario, load_scenario
 from protocol.session import SessionConfig
-from teacher_hub.core import Phase
 from teacher_hub.node import HubConfig, HubConflictError, HubRuntime
 from teacher_hub.tui import HelpScreen, TeacherApp
+from teacher_hub.views import Phase
 from tests.fixtures.processes import REPO, Processes, free_port, wait_until
 from world_sim.tasks.ballsort.oracles import task1
 from world_sim.tasks.ballsort.world import DEFAULT_RULES
