@@ -14,8 +14,9 @@ Two paths implement the same rules. The fast path is msgspec's C decoder: the en
 the body are decoded straight into typed structs, the limits and float finiteness are
 ``msgspec.Meta`` constraints of the field types below (``Str``, ``Floats``, ...), and only
 free-form ``Json`` maps are checked in Python. Whenever the fast path refuses a payload,
-the general path (plain msgpack and the checks of ``_check``) decodes it again and names
-what is wrong, so error messages do not depend on msgspec; it also decides the rare
+the general path (plain msgpack and protocol.validation, the checker the scenario loader
+uses too) decodes it again and names what is wrong, so error messages do not depend on
+msgspec; it also decides the rare
 payloads that msgspec refuses and the rules accept (a duplicated map key whose first value
 is bad). The fast path must never accept what the general path refuses: tests compare them.
 """
@@ -35,6 +36,7 @@ import msgspec
 from msgspec import Meta, Raw
 
 from protocol.errors import ProtocolError
+from protocol.validation import JSON, Invalid, Limits, check
 
 PROTOCOL_VERSION = 3  # 3: ground truth on simulator-only keys (GroundTruth, ActionTruth)
 MAX_PAYLOAD_BYTES = 1 << 20
@@ -42,7 +44,7 @@ MAX_STR = 256
 MAX_ITEMS = 4096
 MAX_DEPTH = 6
 
-Json = dict[str, Any]
+Json = JSON
 """Marker for free-form maps (ground truth, world snapshots): checked for plain types only."""
 
 # Field types of the messages, with their limits as msgspec constraints (typing.get_type_hints
@@ -86,89 +88,18 @@ def _to_wire(value: Any) -> Any:
 # -- validation ------------------------------------------------------------------------------
 
 
-def _check_json(value: Any, where: str, depth: int = 0) -> Any:
-    if depth > MAX_DEPTH:
-        raise ProtocolError(f"{where}: nested deeper than {MAX_DEPTH}")
-    if isinstance(value, bool) or value is None:
-        return value
-    if isinstance(value, int):
-        return value
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ProtocolError(f"{where}: float {value!r} is not finite")
-        return value
-    if isinstance(value, str):
-        if len(value) > MAX_STR * 16:
-            raise ProtocolError(f"{where}: string longer than {MAX_STR * 16}")
-        return value
-    if isinstance(value, list | tuple):
-        if len(value) > MAX_ITEMS:
-            raise ProtocolError(f"{where}: list longer than {MAX_ITEMS}")
-        return [_check_json(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(value)]
-    if isinstance(value, dict):
-        if len(value) > MAX_ITEMS:
-            raise ProtocolError(f"{where}: map larger than {MAX_ITEMS}")
-        out = {}
-        for k, v in value.items():
-            if not isinstance(k, str):
-                raise ProtocolError(f"{where}: map key {k!r} is not a string")
-            out[k] = _check_json(v, f"{where}.{k}", depth + 1)
-        return out
-    raise ProtocolError(f"{where}: {type(value).__name__} is not a plain value")
-
-
-def _check_scalar(tp: Any, value: Any, where: str) -> Any:
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ProtocolError(f"{where}: expected bool, got {type(value).__name__}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ProtocolError(f"{where}: expected int, got {type(value).__name__}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ProtocolError(f"{where}: expected float, got {type(value).__name__}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise ProtocolError(f"{where}: float {value!r} is not finite")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise ProtocolError(f"{where}: expected str, got {type(value).__name__}")
-        if len(value) > MAX_STR:
-            raise ProtocolError(f"{where}: string longer than {MAX_STR}")
-        return value
-    raise TypeError(f"unsupported field type {tp!r}")
+_WIRE_LIMITS = Limits(
+    max_str=MAX_STR, max_items=MAX_ITEMS, max_depth=MAX_DEPTH, max_json_str=MAX_STR * 16
+)
 
 
 def _check(tp: Any, value: Any, where: str) -> Any:
-    """Validate ``value`` against a declared field type and return the normalised value."""
-    if tp is Json or tp == dict[str, Any]:
-        if not isinstance(value, dict):
-            raise ProtocolError(f"{where}: expected map, got {type(value).__name__}")
-        return _check_json(value, where)
-    origin = typing.get_origin(tp)
-    if origin is tuple:
-        (item_tp, _) = typing.get_args(tp)
-        if not isinstance(value, list | tuple):
-            raise ProtocolError(f"{where}: expected list, got {type(value).__name__}")
-        if len(value) > MAX_ITEMS:
-            raise ProtocolError(f"{where}: list longer than {MAX_ITEMS}")
-        return tuple(_check(item_tp, v, f"{where}[{i}]") for i, v in enumerate(value))
-    if origin is dict:
-        key_tp, val_tp = typing.get_args(tp)
-        if not isinstance(value, dict):
-            raise ProtocolError(f"{where}: expected map, got {type(value).__name__}")
-        if len(value) > MAX_ITEMS:
-            raise ProtocolError(f"{where}: map larger than {MAX_ITEMS}")
-        return types.MappingProxyType(
-            {
-                _check(key_tp, k, f"{where} key"): _check(val_tp, v, f"{where}.{k}")
-                for k, v in value.items()
-            }
-        )
-    return _check_scalar(tp, value, where)
+    """Validate ``value`` against a declared field type (protocol.validation, with the
+    wire's limits) and return the normalised value; ProtocolError names the path."""
+    try:
+        return check(tp, value, where, _WIRE_LIMITS)
+    except Invalid as exc:
+        raise ProtocolError(str(exc)) from None
 
 
 class Envelope(msgspec.Struct, frozen=True):
@@ -229,7 +160,7 @@ def _checker(tp: Any) -> Callable[[Any, str], Any]:
     if plain is not None:
 
         def check_scalar(value: Any, where: str) -> Any:
-            return value if plain(value) else _check_scalar(tp, value, where)
+            return value if plain(value) else _check(tp, value, where)
 
         return check_scalar
     origin = typing.get_origin(tp)
@@ -278,9 +209,10 @@ _JSON_LEAVES = frozenset((bool, int, type(None)))
 
 
 def _plain_json(value: Any, depth: int) -> bool:
-    """Whether ``_check_json`` would accept ``value`` unchanged (plain lists, string keys,
-    finite floats, short strings, within the limits): a loop of type tests without the
-    error paths, so the world's ground truth in every message is cheap to check."""
+    """Whether the general check would accept a free-form ``value`` unchanged (plain
+    lists, string keys, finite floats, short strings, within the limits): a loop of type
+    tests without the error paths, so the world's ground truth in every message is cheap
+    to check."""
     if depth >= MAX_DEPTH:  # conservative: the general path judges the deepest levels
         return False
     tv = type(value)

@@ -7,11 +7,9 @@ The format is documented in docs/scenarios.md.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import tomllib
 import types
-import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +20,7 @@ import numpy as np
 from protocol.errors import ConfigError
 from protocol.keys import check_id
 from protocol.session import SessionConfig
+from protocol.validation import Invalid, check
 
 
 def _require(cond: bool, name: str, message: str) -> None:
@@ -586,10 +585,15 @@ def load_scenario(path: str | Path, **overrides: Any) -> Scenario:
 
 
 def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
+    """Build and validate a scenario (protocol.validation, as the codec's general path);
+    a bad value is a ConfigError naming its field by path."""
     data = dict(data)
     if isinstance(data.get("robots"), list):
         data["robots"] = _expand_counts(data["robots"])
-    return _build(Scenario, data, "")
+    try:
+        return check(Scenario, data, "")
+    except Invalid as exc:
+        raise ConfigError(exc.where or "scenario", exc.reason) from None
 
 
 def _expand_counts(robots: list[Any]) -> list[Any]:
@@ -610,70 +614,3 @@ def _expand_counts(robots: list[Any]) -> list[Any]:
         rest = {k: v for k, v in entry.items() if k != "count"}
         out.extend({**rest, "id": f"{stem}{k:0{width}d}"} for k in range(1, n + 1))
     return out
-
-
-def _join(path: str, name: str) -> str:
-    return f"{path}.{name}" if path and not name.startswith("[") else f"{path}{name}"
-
-
-def _build(cls: type, data: Any, path: str) -> Any:
-    if not isinstance(data, Mapping):
-        raise ConfigError(path or "scenario", f"expected a table, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    known = {f.name: f for f in dataclasses.fields(cls)}
-    for key in data:
-        if key not in known:
-            raise ConfigError(_join(path, key), f"unknown field (known: {', '.join(known)})")
-    kwargs = {}
-    for name in known:
-        if name in data:
-            kwargs[name] = _convert(hints[name], data[name], _join(path, name))
-    missing = [
-        n
-        for n, f in known.items()
-        if n not in kwargs
-        and f.default is dataclasses.MISSING
-        and f.default_factory is dataclasses.MISSING
-    ]
-    if missing:
-        raise ConfigError(_join(path, missing[0]), "required field is missing")
-    try:
-        return cls(**kwargs)
-    except ConfigError as exc:
-        raise ConfigError(_join(path, exc.field), exc.reason) from None
-
-
-def _convert(tp: Any, value: Any, path: str) -> Any:
-    if isinstance(tp, types.UnionType):  # X | None: TOML has no null, so it is X
-        (tp,) = [t for t in typing.get_args(tp) if t is not type(None)]
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, value, path)
-    origin = typing.get_origin(tp)
-    if origin is tuple:
-        item_tp = typing.get_args(tp)[0]
-        if not isinstance(value, list):
-            raise ConfigError(path, f"expected a list, got {type(value).__name__}")
-        return tuple(_convert(item_tp, v, f"{path}[{i}]") for i, v in enumerate(value))
-    if origin in (Mapping, dict) or tp is Mapping:
-        if not isinstance(value, Mapping):
-            raise ConfigError(path, f"expected a table, got {type(value).__name__}")
-        return dict(value)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(path, f"expected true/false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(path, f"expected an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(path, f"expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ConfigError(path, f"expected a finite number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(path, f"expected a string, got {value!r}")
-        return value
-    raise TypeError(f"unsupported scenario field type {tp!r} at {path}")
