@@ -34,7 +34,7 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
-from protocol.channel import Rejections
+from protocol.channel import CappedCounter, Rejections
 from protocol.errors import ConfigError, ProtocolError
 from protocol.keys import KeyKind, Keys, ParsedKey, check_id
 from protocol.messages import (
@@ -331,7 +331,7 @@ class Traffic:
     bytes_by_type: Counter[str] = field(default_factory=Counter)
     samples: int = 0
     rejected: int = 0
-    rejected_by_reason: Counter[str] = field(default_factory=Counter)
+    rejected_by_reason: CappedCounter = field(default_factory=CappedCounter)
     fetched: int = 0  # query replies (open requests), not counted as traffic
 
 
@@ -563,7 +563,7 @@ class ViewerBridge:
     def _reject(self, key: str, size: int, reason: str) -> None:
         t = self.traffic
         t.rejected += 1
-        t.rejected_by_reason[reason.split(":")[0]] += 1
+        t.rejected_by_reason.add(reason.split(":")[0])
         t.by_type["rejected"] += 1
         t.bytes_by_type["rejected"] += size
         self.rejections.reject(key, reason)  # the python log, rate-limited

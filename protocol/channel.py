@@ -35,13 +35,45 @@ class Outbox:
         return self._seq
 
 
+MAX_REASONS = 64  # distinct reasons counted one by one; more are counted as "other"
+
+
+class CappedCounter(Counter):
+    """A Counter of at most ``cap`` keys ("other" among them): input cannot grow it
+    without bound."""
+
+    def __init__(self, cap: int = MAX_REASONS) -> None:
+        super().__init__()
+        self.cap = cap
+
+    def add(self, key: str) -> None:
+        self[key if key in self or len(self) < self.cap - 1 else "other"] += 1
+
+
+class Refusals:
+    """Well-formed requests a process refused (a demonstration for a request that is not
+    open, an unknown action): counted by reason, logged rate-limited like rejections."""
+
+    def __init__(self, owner: str, log_every: int = 100) -> None:
+        self.owner = owner
+        self.count = 0
+        self.by_reason = CappedCounter()
+        self._log_every = log_every
+
+    def refuse(self, what: str, reason: str) -> None:
+        self.count += 1
+        self.by_reason.add(reason.split(" ", 1)[0])
+        if self.count <= 10 or self.count % self._log_every == 0:
+            log.warning("%s refused %s (#%d): %s", self.owner, what, self.count, reason)
+
+
 class Rejections:
     """Decodes incoming payloads; a bad one is logged (rate-limited) and counted, never raised."""
 
     def __init__(self, owner: str, log_every: int = 100) -> None:
         self.owner = owner
         self.count = 0
-        self.by_reason: Counter[str] = Counter()
+        self.by_reason = CappedCounter()
         self._log_every = log_every
 
     def decode(
@@ -63,6 +95,6 @@ class Rejections:
 
     def reject(self, key: str, reason: str) -> None:
         self.count += 1
-        self.by_reason[reason.split(":")[0]] += 1
+        self.by_reason.add(reason.split(":")[0])
         if self.count <= 10 or self.count % self._log_every == 0:
             log.warning("%s rejected message #%d on %s: %s", self.owner, self.count, key, reason)

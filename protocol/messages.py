@@ -369,6 +369,12 @@ _ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
 _check_json_field = _checker(Json)
 
 
+def clip(text: str, limit: int = MAX_STR) -> str:
+    """``text`` cut to fit a Str field: a process's own error texts quote what it was
+    sent, and must never exceed the limit themselves."""
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
 def encode(body: Message, sender: str, seq: int, time: float) -> bytes:
     """Encode a message body in its envelope. Raises ProtocolError on an invalid body.
 
@@ -528,6 +534,7 @@ class Status(Message):
     sent: IntMap
     rejected: int
     autonomy: Float = 0.0  # share of the last decisions taken autonomously (offset start)
+    refused: int = 0  # well-formed demonstrations the robot refused (unknown action, ...)
 
 
 class Request(Message):

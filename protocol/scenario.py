@@ -22,6 +22,8 @@ from protocol.keys import check_id
 from protocol.session import SessionConfig
 from protocol.validation import Invalid, check
 
+MAX_FEATURE_VALUE = 1e6  # the magnitude bound of a feature without a declared range
+
 
 def _require(cond: bool, name: str, message: str) -> None:
     if not cond:
@@ -151,9 +153,13 @@ class FeatureSpec:
     e: tuple[str, ...] = ()
     t: tuple[str, ...] = ()
     team: tuple[str, ...] = ()
+    # feature -> [low, high]: the values a reading or a teammate's value may take; any
+    # other is rejected and counted, never stored. Undeclared: |value| <= MAX_FEATURE_VALUE
+    ranges: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         _require(len(self.o) > 0, "o", "a robot needs at least one observed feature")
+        object.__setattr__(self, "ranges", types.MappingProxyType(dict(self.ranges)))
         for group in ("o", "s", "c", "e", "t", "team"):
             _names(getattr(self, group), group)
         local = self.o + self.s + self.c + self.team
@@ -165,10 +171,26 @@ class FeatureSpec:
         )
         stray = [f for f in self.e if f not in self.c]
         _require(not stray, "e", f"{stray} are not communicated features (c)")
+        features = set(self.o + self.s + self.c + self.t + self.team)
+        for name, bounds in self.ranges.items():
+            _require(name in features, f"ranges.{name}", "is not a feature of this robot")
+            _require(
+                len(bounds) == 2 and bounds[0] <= bounds[1],
+                f"ranges.{name}",
+                f"must be [low, high] with low <= high, got {list(bounds)}",
+            )
 
     @property
     def local(self) -> tuple[str, ...]:
         return self.o + self.s + self.c
+
+    def admits(self, feature: str, value: float) -> bool:
+        """Whether ``value`` is one ``feature`` may take (its declared range, else bounded
+        by MAX_FEATURE_VALUE; a teammate's ``<mate>.<f>`` takes the range of ``f``)."""
+        bounds = self.ranges.get(feature) or self.ranges.get(feature.rpartition(".")[2])
+        if bounds is None:
+            return -MAX_FEATURE_VALUE <= value <= MAX_FEATURE_VALUE
+        return bounds[0] <= value <= bounds[1]
 
     def names(self, teammates: tuple[str, ...] = ()) -> tuple[str, ...]:
         """Feature names in state-vector order."""

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from protocol.channel import Outbox, Rejections
+from protocol.channel import Outbox, Refusals, Rejections
+from protocol.clock import SimClock
 from protocol.errors import StoreError
 from protocol.keys import KeyKind, Keys
 from protocol.messages import (
@@ -34,6 +35,7 @@ from protocol.messages import (
     PooledDemo,
     SharedUpdate,
     Status,
+    clip,
 )
 from protocol.scenario import LearningSpec, RobotSpec, StopSpec
 from protocol.transport import Closeable, Transport
@@ -89,7 +91,10 @@ class RobotAgent:
         history: int = 512,
         learning: LearningSpec | None = None,
         predecessors: tuple[str, ...] = (),
+        clock: SimClock | None = None,
     ) -> None:
+        """``clock`` guards the world's times (protocol.clock); the default, for in-memory
+        tests that step the world as fast as they can, bounds them by MAX_SIM_TIME only."""
         self.spec = spec
         self.rid = spec.id
         self.stop_spec = stop
@@ -105,6 +110,8 @@ class RobotAgent:
         self.now = 0.0
         self.out = Outbox(transport, self.rid, lambda: self.now)
         self.rejections = Rejections(f"robot {self.rid}")
+        self.refusals = Refusals(f"robot {self.rid}")
+        self.clock = clock or SimClock(math.inf)
         self.learning = learning or LearningSpec()
         self.predecessors = predecessors
         self.gate = StartGate(self.rid, self.learning, predecessors)
@@ -140,11 +147,11 @@ class RobotAgent:
         self._next_status = 0.0
         self._awaited_policy = 0  # generation including the newest demonstration
         self._awaited_since = 0.0
-        # what each key kind of this robot carries, and who handles it (declared once)
-        self._own_keys: dict[KeyKind, tuple[type[Message], Any]] = {
-            KeyKind.OBS: (Observation, self._on_observation),
-            KeyKind.ACT_DONE: (ActionDone, self._on_action_done),
-            KeyKind.DEMO: (Demonstration, self._on_demonstration),
+        # what each key kind of this robot carries, who may send it, and who handles it
+        self._own_keys: dict[KeyKind, tuple[type[Message], Any, Any]] = {
+            KeyKind.OBS: (Observation, self._from_world, self._on_observation),
+            KeyKind.ACT_DONE: (ActionDone, self._from_world, self._on_action_done),
+            KeyKind.DEMO: (Demonstration, self._from_a_hub, self._on_demonstration),
         }
         self._restore()
         self._handles: list[Closeable] = []
@@ -256,10 +263,30 @@ class RobotAgent:
         entry = self._own_keys.get(parsed.kind)
         if entry is None:
             return
-        expected, handler = entry
+        expected, sender_rule, handler = entry
         env = self.rejections.decode(key, payload, expected)
-        if env is not None:
-            handler(env)
+        if env is None:
+            return
+        wrong = sender_rule(env)
+        if wrong:
+            self.rejections.reject(key, wrong)
+            return
+        handler(env)
+
+    def _from_world(self, env: Envelope) -> str:
+        """Observations and action results: from the world, at a time the clock admits
+        (protocol.clock); the reason for a refusal, else ""."""
+        if env.sender != "world":
+            return f"sender {env.sender!r} is not the world"
+        if not self.clock.accept(env.time):
+            return f"time {env.time!r} is beyond what the clock admits ({self.clock.limit():g})"
+        return ""
+
+    def _from_a_hub(self, env: Envelope) -> str:
+        """Demonstrations: from a hub, never the world or a robot."""
+        if env.sender == "world" or env.sender == self.rid or env.sender in self.teammates:
+            return f"sender {env.sender!r} is not a hub"
+        return ""
 
     def _on_teammate(self, key: str, kind: KeyKind, mate: str, name: str, payload: bytes) -> None:
         """Shared-state updates and communication from teammates land in F_t."""
@@ -279,6 +306,10 @@ class RobotAgent:
         else:
             assert isinstance(body, CommMessage)
             values = dict(body.values)
+        wild = [f for f, v in values.items() if not self.spec.features.admits(f, v)]
+        if wild:
+            self.rejections.reject(key, f"from {mate}: {wild} outside their ranges")
+            return
         unknown = [f for f in values if not self.assembler.accepts(mate, f)]
         if unknown:  # refuse the whole message: a state is never half updated
             who = (
@@ -352,6 +383,11 @@ class RobotAgent:
         missing = [f for f in self.assembler.sensor_features if f not in obs.values]
         if missing:
             self.rejections.reject(self.keys.obs(self.rid), f"observation lacks {missing}")
+            return
+        features = self.spec.features
+        wild = [f for f in self.assembler.sensor_features if not features.admits(f, obs.values[f])]
+        if wild:  # never reaches the state, the learner or the store
+            self.rejections.reject(self.keys.obs(self.rid), f"{wild} outside their ranges")
             return
         self.now = max(self.now, time)
         if obs.episode != self.episode:
@@ -588,8 +624,9 @@ class RobotAgent:
             self.publish_status()
 
     def _ack(self, demo: Demonstration, stored: bool, error: str, state: tuple[float, ...]) -> None:
+        error = clip(error)  # it may quote what was sent
         if not stored:
-            log.warning("robot %s refused demonstration %s: %s", self.rid, demo.demo_id, error)
+            self.refusals.refuse(f"demonstration {clip(demo.demo_id, 64)}", error)
         ack = DemoAck(demo.demo_id, demo.kind, stored, error, demo.action, state, len(self.y))
         self.out.send(self.keys.ack(self.rid), ack)
 
@@ -611,7 +648,7 @@ class RobotAgent:
             decision_id=self._decision_seq,
             policy_size=self.decision_policy_size,
             reason=d.reason.value,
-            confidence=float(d.confidence),
+            confidence=_finite(d.confidence),
             confidence_threshold=_finite(d.confidence_threshold),
             distance=_finite(d.distance),
             distance_threshold=_finite(d.distance_threshold),
@@ -624,6 +661,7 @@ class RobotAgent:
             sent=dict(self.out.sent) | {"status": self.out.sent["status"] + 1},
             rejected=self.rejections.count,
             autonomy=self.autonomy,
+            refused=self.refusals.count,
         )
         self.out.send(self.keys.status(self.rid), msg, reliable=False)
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from protocol.clock import SimClock
 from protocol.errors import ConfigError
 from protocol.keys import Keys
 from protocol.messages import ActionDone, encode
@@ -151,6 +152,7 @@ def run(cfg: RobotConfig, stop: threading.Event | None = None) -> None:
                 teammates=spec.team(cfg.scenario.robot_ids),
                 learning=cfg.scenario.learning,
                 predecessors=cfg.scenario.predecessors(cfg.robot_id),
+                clock=SimClock(cfg.scenario.speed),
             )
             inbox = Inbox()
             handles = [transport.subscribe(k, inbox.push) for k in agent.subscriptions()]

@@ -17,6 +17,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from protocol.channel import Outbox, Rejections
+from protocol.clock import SimClock
 from protocol.keys import KeyKind, Keys
 from protocol.messages import (
     ActionDone,
@@ -30,6 +31,7 @@ from protocol.messages import (
     Status,
     TeacherStatus,
     WorldSnapshot,
+    clip,
 )
 from protocol.scenario import Scenario
 from protocol.transport import Closeable, Transport
@@ -68,8 +70,12 @@ class HubCore:
         selection: Selection,
         oracle: Oracle | None,
         rng: np.random.Generator,
+        clock: SimClock | None = None,
     ) -> None:
+        """``clock`` guards the world's times (protocol.clock); the default, for in-memory
+        tests, bounds them by MAX_SIM_TIME only."""
         self.scenario = scenario
+        self.clock = clock or SimClock(math.inf)
         self.hub_id = hub_id
         self.keys = Keys(scenario.session)
         self.transport = transport
@@ -86,6 +92,7 @@ class HubCore:
         self.out = Outbox(transport, hub_id, lambda: self.now)
         self.rejections = Rejections(f"hub {hub_id}")
         self.robots: dict[str, RobotView] = {rid: RobotView(rid) for rid in scenario.robot_ids}
+        self._state_names = {rid: scenario.state_names(rid) for rid in scenario.robot_ids}
         self.pending: dict[str, PendingRequest] = {}
         self.truth: dict[str, Mapping[str, Any]] = {}
         self.unacked: dict[str, Demonstration] = {}
@@ -174,7 +181,13 @@ class HubCore:
         kind = parsed.kind
         if kind is KeyKind.CLOCK:
             env = self.rejections.decode(key, payload, Clock)
-            if env is not None:
+            if env is None:
+                return
+            if env.sender != "world":
+                self.rejections.reject(key, f"sender {env.sender!r} is not the world")
+            elif not self.clock.accept(env.time):
+                self.rejections.reject(key, f"time {env.time!r} is beyond what the clock admits")
+            else:
                 self._on_clock(env.time, env.body)  # type: ignore[arg-type]
             return
         if kind is KeyKind.SNAPSHOT:
@@ -204,7 +217,22 @@ class HubCore:
         if env.sender != ("world" if from_world else parsed.owner):
             self.rejections.reject(key, f"sender {env.sender!r} may not speak for {parsed.owner}")
             return
+        wrong = self._misfit(parsed.owner, env.body)
+        if wrong:
+            self.rejections.reject(key, wrong)
+            return
         handler(view, env.body)
+
+    def _misfit(self, rid: str, body: Message) -> str:
+        """What does not fit the scenario in a robot's status or request ("" if nothing):
+        its state must be that robot's state vector, named as the scenario names it."""
+        if not isinstance(body, Status | Request):
+            return ""
+        if len(body.features) != len(body.state):
+            return f"{len(body.features)} feature names but {len(body.state)} values"
+        if body.features and body.features != self._state_names[rid]:
+            return f"features {clip(str(list(body.features)), 120)} are not {rid}'s state"
+        return ""
 
     def _on_clock(self, time: float, clock: Clock) -> None:
         self.now = max(self.now, time)

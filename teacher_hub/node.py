@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.clock import SimClock
 from protocol.errors import ConfigError, FlexmlfdError
 from protocol.keys import Keys, check_id
 from protocol.plugins import load_object
@@ -79,11 +80,14 @@ class HubConfig:
         )
 
 
-def build_hub(cfg: HubConfig, transport) -> HubCore:
+def build_hub(cfg: HubConfig, transport, clock: SimClock | None = None) -> HubCore:
+    """The hub core with its teacher; ``clock`` guards the world's times (the process
+    passes one paced by the scenario's speed; in-memory tests step freely)."""
     sc = cfg.scenario
     rng = np.random.default_rng(sc.seed + 7919)
     oracle = load_object(sc.teacher.oracle, "teacher.oracle") if sc.teacher.oracle else None
-    hub = HubCore(sc, cfg.hub_id, transport, get_selection(sc.teacher.selection), oracle, rng)
+    selection = get_selection(sc.teacher.selection)
+    hub = HubCore(sc, cfg.hub_id, transport, selection, oracle, rng, clock)
     hub.teacher_kind = cfg.teacher_kind
     if cfg.teacher_kind == "scripted":
         hub.teacher = ScriptedTeacher(sc.teacher, oracle, rng)
@@ -186,7 +190,7 @@ class HubRuntime:
             refuse_second_hub(
                 self.transport, Keys(cfg.scenario.session), connect_timeout=connect_timeout
             )
-            self.hub = build_hub(cfg, self.transport)
+            self.hub = build_hub(cfg, self.transport, SimClock(cfg.scenario.speed))
         except BaseException:
             self._close_transport()
             raise

@@ -34,6 +34,7 @@ from protocol.messages import (
     GroundTruth,
     Observation,
     WorldSnapshot,
+    clip,
 )
 from protocol.scenario import Scenario
 from protocol.session import SessionConfig
@@ -175,7 +176,7 @@ class WorldNode:
         if truth is not None and cmd.mode == "autonomous":
             self.out.send(self.keys.act_truth(rid), ActionTruth(cmd.decision_id, truth))
         ran = truth is not None
-        done = ActionDone(cmd.action, cmd.decision_id, cmd.mode, ok, error, started, ran)
+        done = ActionDone(cmd.action, cmd.decision_id, cmd.mode, ok, clip(error), started, ran)
         self.out.send(self.keys.act_done(rid), done)
 
     def step(self, clock_file: ClockFile | None = None) -> None:

@@ -1,0 +1,160 @@
+"""Well-formed but hostile input, in memory: each attack is rejected or refused and
+counted by name, nothing raises, nothing out of range is stored, and time cannot be
+forged. The same attacks over real processes: tests/integration/test_hostile.py."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from protocol.channel import MAX_REASONS
+from protocol.clock import MAX_SIM_TIME, SimClock
+from protocol.keys import Keys
+from protocol.messages import (
+    MAX_STR,
+    ActionDone,
+    Clock,
+    Demonstration,
+    GroundTruth,
+    Observation,
+    SharedUpdate,
+    Status,
+    encode,
+)
+from protocol.scenario import load_scenario
+from tests.fixtures.harness import memory_session
+from tests.fixtures.paths import BALLSORT
+
+READING = {"R": 200.0, "G": 40.0, "B": 30.0, "Empty": 0.0}
+
+
+@pytest.fixture
+def session(tmp_path):
+    s = memory_session(tmp_path)
+    s.step(30)  # both robots have a state and have asked
+    yield s
+    s.close()
+
+
+def _status(features: tuple[str, ...], state: tuple[float, ...]) -> Status:
+    return Status(
+        "autonomous", features, state, "Wait", "Wait", 1, 1, "confident",
+        0.9, 0.5, 0.1, 1.0, 1, 1, 0, 1, 0, False, {}, 0,
+    )  # fmt: skip
+
+
+def test_a_demonstration_with_a_256_character_action_is_refused_not_fatal(session):
+    """Case 1: the refusal quotes the action; the process's own text stays in its limit."""
+    agent = session.robots["A"].agent
+    keys = Keys(session.scenario.session)
+    demo = Demonstration("hub-x-1", "request", "X" * MAX_STR, agent.request.request_id, 0)
+    before = agent.refusals.count
+    agent.handle(keys.demo("A"), encode(demo, "hub", 1, agent.now))
+    assert agent.refusals.count == before + 1
+    assert not session.robots["A"].store.all()
+    session.step(2)  # and it goes on: the ack went out, the next reading is handled
+
+
+def test_a_status_whose_lists_do_not_match_is_rejected_by_the_hub(session):
+    """Case 2: 3 feature names and 1 value, or another robot's features."""
+    hub, keys = session.hub, Keys(session.scenario.session)
+    before = hub.rejections.count
+    hub.handle(keys.status("A"), encode(_status(("R", "G", "B"), (1.0,)), "A", 1, 1.0))
+    hub.handle(keys.status("A"), encode(_status(("x", "y"), (1.0, 2.0)), "A", 2, 1.0))
+    assert hub.rejections.count == before + 2
+    assert hub.robots["A"].status is None or len(hub.robots["A"].status.state) == 3
+
+
+@pytest.mark.parametrize("value", [1e300, -1e300, 1e7, 256.0, -0.5])
+def test_a_reading_outside_its_range_never_reaches_the_state_or_the_store(tmp_path, value):
+    """Cases 3 and 4: huge finite readings, before any demonstration; the ball-sorting
+    scenarios declare R, G, B in [0, 255]."""
+    s = memory_session(tmp_path)
+    try:
+        agent = s.robots["A"].agent
+        keys = Keys(s.scenario.session)
+        s.step(5)
+        state = None if agent.state is None else agent.state.copy()
+        before = agent.rejections.count
+        wild = {**READING, "R": value}
+        agent.handle(keys.obs("A"), encode(Observation(wild, 1), "world", 10**6, agent.now))
+        assert agent.rejections.count == before + 1
+        assert (agent.state is None and state is None) or (agent.state == state).all()
+        s.run_until(lambda: bool(s.robots["A"].store.all()), 60)
+        assert all(abs(x) <= 255 for d in s.robots["A"].store.all() for x in d.state)
+    finally:
+        s.close()
+
+
+def test_a_teammates_value_outside_its_range_is_rejected(tmp_path):
+    sc = load_scenario(BALLSORT + "task2-shared.toml", data_dir=str(tmp_path))
+    s = memory_session(tmp_path, scenario=sc)
+    try:
+        s.step(5)
+        agent, keys = s.robots["A"].agent, Keys(sc.session)
+        before = agent.rejections.count
+        wild = SharedUpdate("Empty", 1e300)
+        agent.handle(keys.shared("B", "Empty"), encode(wild, "B", 99, agent.now))
+        assert agent.rejections.count == before + 1
+    finally:
+        s.close()
+
+
+def test_a_forged_envelope_time_neither_moves_nor_skews_the_robots_clock():
+    """Case 5: the clock admits only what the speed allows since the last time."""
+    wall = [0.0]
+    clock = SimClock(speed=20.0, wall=lambda: wall[0])
+    assert clock.accept(10.0) and clock.now == 10.0
+    assert not clock.accept(1e300) and not clock.accept(math.inf) and not clock.accept(-1.0)
+    assert not clock.accept(10.0 + 6.0)  # no wall time passed: 5 s of slack only
+    wall[0] += 10.0  # 10 wall seconds at speed 20: up to 400 s ahead (twice over) is fine
+    assert clock.accept(300.0) and clock.now == 300.0
+    assert clock.accept(200.0) and clock.now == 300.0  # late messages: fine, no move back
+    assert SimClock(math.inf).limit() == MAX_SIM_TIME
+
+
+def test_a_forged_time_on_an_observation_is_rejected_by_the_robot(session):
+    agent, keys = session.robots["A"].agent, Keys(session.scenario.session)
+    now, before = agent.now, agent.rejections.count
+    obs = Observation(READING, 1)
+    agent.handle(keys.obs("A"), encode(obs, "world", 10**6, 1e300))
+    agent.handle(keys.obs("A"), encode(obs, "world", 10**6 + 1, MAX_SIM_TIME * 2))
+    assert agent.rejections.count == before + 2 and agent.now == now
+
+
+def test_a_forged_clock_is_rejected_by_the_hub(session):
+    """Case 6: a clock from anyone but the world, or beyond what the clock admits."""
+    hub, keys = session.hub, Keys(session.scenario.session)
+    now, before = hub.now, hub.rejections.count
+    hub.handle(keys.clock, encode(Clock(1.0, 1, 0), "A", 1, 1e9))
+    hub.handle(keys.clock, encode(Clock(1.0, 1, 0), "world", 10**6, 2 * MAX_SIM_TIME))
+    assert hub.rejections.count == before + 2 and hub.now == now
+
+
+def test_the_hub_keeps_state_only_for_robots_of_the_scenario(session):
+    """Case 7: truth for thousands of made-up robots, statuses from made-up ids."""
+    hub, keys = session.hub, Keys(session.scenario.session)
+    truth = {f"r{i}": {"head": "red"} for i in range(4000)}
+    hub.handle(keys.ground_truth, encode(GroundTruth(truth), "world", 10**6, hub.now))
+    assert set(hub.truth) <= set(session.scenario.robot_ids)
+    before = hub.rejections.count
+    for i in range(500):
+        hub.handle(keys.status(f"x{i}"), encode(_status((), ()), f"x{i}", 1, hub.now))
+    assert hub.rejections.count == before + 500
+    assert set(hub.robots) == set(session.scenario.robot_ids)
+    assert len(hub.rejections.by_reason) <= MAX_REASONS
+
+
+def test_sender_rules_are_enforced_by_the_robot(session):
+    """act_done and observations from the world only, demonstrations from a hub only."""
+    agent, keys = session.robots["A"].agent, Keys(session.scenario.session)
+    before = agent.rejections.count
+    done = ActionDone("Wait", 1, "autonomous", True, "", agent.now, True)
+    agent.handle(keys.act_done("A"), encode(done, "B", 1, agent.now))
+    agent.handle(keys.obs("A"), encode(Observation(READING, 1), "hub", 1, agent.now))
+    demo = Demonstration("w-1", "request", "Wait", 1, 0)
+    agent.handle(keys.demo("A"), encode(demo, "world", 1, agent.now))
+    agent.handle(keys.demo("A"), encode(demo, "B", 1, agent.now))
+    assert agent.rejections.count == before + 4
+    assert not session.robots["A"].store.all()
