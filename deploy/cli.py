@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -262,6 +263,12 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_demos(args: argparse.Namespace) -> int:
+    from deploy.demos import run
+
+    return run(scenario_from_args(args), args)
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from deploy.figures import plot_confidence
 
@@ -341,11 +348,11 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("supervision (docs/faults.md)")
     g.add_argument(
         "--restart",
-        default="robot",
+        default="robot,hub",
         metavar="ROLES",
         help="comma-separated roles whose processes are restarted when they die "
         "unexpectedly (signal or non-zero exit): robot, world, hub, router, or none "
-        "(default: robot)",
+        "(default: robot,hub)",
     )
     g.add_argument(
         "--max-restarts", type=int, default=3, help="restarts per process before giving up"
@@ -404,6 +411,12 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_arguments(p)
     p.set_defaults(func=cmd_check)
 
+    p = sub.add_parser("demos", help="a robot's stored demonstrations: list, check ranges")
+    p.add_argument("action", choices=("list", "check"), help="list them, or check the ranges")
+    _scenario_arguments(p)
+    p.add_argument("--robot", default="all", help="robot id, or all (default)")
+    p.set_defaults(func=cmd_demos)
+
     p = sub.add_parser("scale", help="the scalability study: metrics against robot count")
     p.add_argument("scenario", help="base scenario (one [[robots]] template), e.g. beacon3")
     p.add_argument("--robots", type=_int_list, default=(1, 3, 5, 7), help="e.g. 1,3,5,7,15,30")
@@ -449,6 +462,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FlexmlfdError as exc:
         print(f"flexmlfd {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (| head): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

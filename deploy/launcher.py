@@ -56,7 +56,7 @@ class RestartPolicy:
     ``roles=()`` (or ``max_restarts=0``) restores fail-fast supervision.
     """
 
-    roles: tuple[str, ...] = ("robot",)
+    roles: tuple[str, ...] = ("robot", "hub")
     max_restarts: int = 3
     backoff: float = 1.0
     factor: float = 2.0
@@ -146,13 +146,36 @@ class Child:
         return self.proc is not None and self.proc.poll() not in (None, 0)
 
     def exit_description(self) -> str:
+        """How the process ended, with the last error line of its log when it has one,
+        so the launcher's own output says why (not only where to look)."""
         code = self.proc.returncode if self.proc is not None else None
         if code is not None and code < 0:
             try:
-                return f"killed by {signal.Signals(-code).name}"
+                how = f"killed by {signal.Signals(-code).name}"
             except ValueError:
-                return f"killed by signal {-code}"
-        return f"exited with code {code}"
+                how = f"killed by signal {-code}"
+        else:
+            how = f"exited with code {code}"
+        last = last_error_line(self.log_path)
+        return f"{how} ({last})" if last else how
+
+
+ERROR_MARKERS = ("ERROR", "CRITICAL", "Error:", "error:")
+
+
+def last_error_line(log_path: Path, tail_bytes: int = 16384) -> str:
+    """The last line of a child's log that reports an error (a log record at ERROR or
+    above, the last line of a traceback, a CLI error), or ""."""
+    try:
+        with log_path.open("rb") as f:
+            f.seek(max(0, log_path.stat().st_size - tail_bytes))
+            lines = f.read().decode(errors="replace").splitlines()
+    except OSError:
+        return ""
+    for line in reversed(lines):
+        if any(marker in line for marker in ERROR_MARKERS):
+            return line.strip()[:300]
+    return ""
 
 
 def _cli(*args: str) -> list[str]:

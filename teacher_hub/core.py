@@ -426,6 +426,7 @@ class HubCore:
                 "rejected": status.rejected if status else 0,
                 "robot_reported_demos": status.n_demos if status else 0,
                 "robot_reported_corrections": status.n_corrections if status else 0,
+                "robot_refused": status.refused if status else 0,
                 "waiting_time": v.waiting_time,
             }
         waits = np.array(self.waits) if self.waits else np.array([math.nan])

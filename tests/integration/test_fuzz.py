@@ -37,9 +37,11 @@ from protocol.messages import (
     PROTOCOL_VERSION,
     ActionCommand,
     ActionDone,
+    ActionTruth,
     Clock,
     DemoAck,
     Demonstration,
+    GroundTruth,
     Message,
     Observation,
     Request,
@@ -77,22 +79,25 @@ def targets(keys: Keys) -> list[Target]:
     for r in ("A", "B"):
         robot = f"robot-{r}"
         out += [
-            Target(keys.obs(r), Observation, (robot,)),
+            Target(keys.obs(r), Observation, (robot,), sender="world"),
             Target(keys.demo(r), Demonstration, (robot,)),
-            Target(keys.act_done(r), ActionDone, (robot, "hub")),
+            Target(keys.act_done(r), ActionDone, (robot, "hub"), sender="world"),
+            Target(keys.act_truth(r), ActionTruth, ("hub",), sender="world"),
             Target(keys.request(r), Request, ("hub",), sender=r),
             Target(keys.status(r), Status, ("hub",), sender=r),  # and the launcher's monitor
             Target(keys.ack(r), DemoAck, ("hub",), sender=r),
             Target(keys.act(r), ActionCommand, ("world",), sender=r),
         ]
     out += [
-        Target(keys.clock, Clock, ("hub",)),
+        Target(keys.clock, Clock, ("hub",), sender="world"),
         Target(keys.snapshot, WorldSnapshot, ("hub",)),
+        Target(keys.ground_truth, GroundTruth, ("hub",), sender="world"),
         # wildcard subscriptions also hear robots that are not in the scenario
         Target(keys.request(OTHER), None, ("hub",)),
         Target(keys.status(OTHER), None, ("hub",)),
         Target(keys.ack(OTHER), None, ("hub",)),
         Target(keys.act_done(OTHER), None, ("hub",)),
+        Target(keys.act_truth(OTHER), None, ("hub",)),
         Target(keys.act(OTHER), ActionCommand, ("world",)),
         # the launcher's monitor reads teacher telemetry and silently drops what is bad
         Target(keys.teacher("hub"), None, ()),

@@ -158,3 +158,23 @@ def test_sender_rules_are_enforced_by_the_robot(session):
     agent.handle(keys.demo("A"), encode(demo, "B", 1, agent.now))
     assert agent.rejections.count == before + 4
     assert not session.robots["A"].store.all()
+
+
+def test_demos_check_lists_stored_rows_outside_the_declared_ranges(tmp_path, capsys):
+    """A store poisoned before ranges were declared is found offline (exit 1)."""
+    from deploy.cli import main
+    from robot_agent.store import DemoStore
+
+    scenario = BALLSORT + "task1.toml"
+    sc = load_scenario(scenario, data_dir=str(tmp_path))
+    store = DemoStore(tmp_path / "robot-A.sqlite", sc.state_names("A"))
+    store.add("d1", "request", "Wait", (0.0, 0.0, 0.0), 1.0, 1)
+    store.add("d2", "request", "SortLeft", (1e300, 40.0, 30.0), 2.0, 2)
+    store.close()
+    DemoStore(tmp_path / "robot-B.sqlite", sc.state_names("B")).close()
+    assert main(["demos", "check", scenario, "--data-dir", str(tmp_path)]) == 1
+    out = capsys.readouterr().out
+    assert "A #2 request SortLeft" in out and "OUT OF RANGE: R=1e+300" in out
+    assert "A #1" not in out and "1 stored demonstration(s) outside" in out
+    assert main(["demos", "list", scenario, "--data-dir", str(tmp_path), "--robot", "A"]) == 0
+    assert "A #1 request Wait" in capsys.readouterr().out
