@@ -199,7 +199,9 @@ class HubCore:
             env = self.rejections.decode(key, payload, GroundTruth)
             if env is not None and env.sender == "world":
                 truth = env.body.truth  # type: ignore[union-attr]
-                self.truth.update((r, t) for r, t in truth.items() if r in self.robots)
+                self.truth.update(
+                    (r, t) for r, t in truth.items() if r in self.robots and isinstance(t, dict)
+                )
             elif env is not None:
                 self.rejections.reject(key, f"sender {env.sender!r} may not send ground truth")
             return

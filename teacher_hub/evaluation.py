@@ -14,7 +14,7 @@ from typing import Any
 
 from protocol.messages import ActionDone, ActionTruth, Status
 from protocol.scenario import Scenario
-from teacher_hub.oracles import Oracle, acceptable_actions
+from teacher_hub.oracles import Oracle, consult
 from teacher_hub.views import PendingJudgment, Phase, RobotView
 
 __all__ = ["Evaluation"]
@@ -170,8 +170,10 @@ class Evaluation:
     ) -> None:
         """Score an autonomous action against the oracle and tell the hub."""
         right = None
+        accepted = None
         if self.oracle is not None and self.phase != Phase.DONE:
-            accepted = acceptable_actions(self.oracle(view.robot_id, truth, state))
+            accepted = consult(self.oracle, view.robot_id, truth, state)
+        if accepted is not None:
             right = action if action in accepted else accepted[0]
             phase = Phase.EVALUATING if self._counts_for_eval() else Phase.LEARNING
             view.autonomous[f"{phase}/{'ok' if right == action else 'wrong'}"] += 1

@@ -17,7 +17,7 @@ import numpy as np
 
 from protocol.scenario import TeacherSpec
 from teacher_hub.core import HubCore
-from teacher_hub.oracles import Oracle, acceptable_actions
+from teacher_hub.oracles import Oracle, consult
 
 log = logging.getLogger(__name__)
 
@@ -73,8 +73,9 @@ class ScriptedTeacher:
                 log.warning("no ground truth for %s yet; cannot answer", job.robot_id)
                 return
             view = hub.robots[job.robot_id]
-            action = acceptable_actions(self.oracle(job.robot_id, truth, view.state_dict()))[0]
-            hub.demonstrate(job.robot_id, job.request_id, action)
+            accepted = consult(self.oracle, job.robot_id, truth, view.state_dict())
+            if accepted is not None:
+                hub.demonstrate(job.robot_id, job.request_id, accepted[0])
         elif hub.corrections_enabled:
             hub.correct(job.robot_id, job.decision_id, job.action)
         hub.publish_teacher_status()

@@ -34,7 +34,7 @@ from textual.widgets import Footer, Static
 
 from teacher_hub.core import HubCore
 from teacher_hub.node import HubConfig, HubRuntime
-from teacher_hub.oracles import acceptable_actions
+from teacher_hub.oracles import consult
 from teacher_hub.selection import PendingRequest, Selection, get_selection
 from teacher_hub.views import AutonomousAction, Phase, RobotView
 
@@ -716,11 +716,10 @@ class TeacherApp(App[dict]):
             return "no oracle in this scenario"
         if not truth:
             return "no ground truth yet"
-        try:
-            accepted = acceptable_actions(self.hub.oracle(rid, truth, state))
-            return f"the scenario's rules say {' or '.join(accepted)}"
-        except Exception as exc:  # an oracle may not handle every state
-            return f"oracle failed: {exc}"
+        accepted = consult(self.hub.oracle, rid, truth, state)
+        if accepted is None:
+            return "the oracle cannot judge this state"
+        return f"the scenario's rules say {' or '.join(accepted)}"
 
     def _metrics(self) -> Text:
         hub = self.hub

@@ -5,8 +5,11 @@ forged. The same attacks over real processes: tests/integration/test_hostile.py.
 from __future__ import annotations
 
 import math
+import typing
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from protocol.channel import MAX_REASONS
 from protocol.clock import MAX_SIM_TIME, SimClock
@@ -21,8 +24,10 @@ from protocol.messages import (
     SharedUpdate,
     Status,
     encode,
+    message_types,
 )
 from protocol.scenario import load_scenario
+from teacher_hub.oracles import consult
 from tests.fixtures.harness import memory_session
 from tests.fixtures.paths import BALLSORT
 
@@ -138,6 +143,10 @@ def test_the_hub_keeps_state_only_for_robots_of_the_scenario(session):
     truth = {f"r{i}": {"head": "red"} for i in range(4000)}
     hub.handle(keys.ground_truth, encode(GroundTruth(truth), "world", 10**6, hub.now))
     assert set(hub.truth) <= set(session.scenario.robot_ids)
+    # a robot's truth that is no map is dropped; an oracle that cannot judge says so
+    hub.handle(keys.ground_truth, encode(GroundTruth({"A": 5.0}), "world", 10**6 + 1, hub.now))
+    assert isinstance(hub.truth.get("A", {}), dict)
+    assert consult(hub.oracle, "A", {}, {}) is None
     before = hub.rejections.count
     for i in range(500):
         hub.handle(keys.status(f"x{i}"), encode(_status((), ()), f"x{i}", 1, hub.now))
@@ -178,3 +187,90 @@ def test_demos_check_lists_stored_rows_outside_the_declared_ranges(tmp_path, cap
     assert "A #1" not in out and "1 stored demonstration(s) outside" in out
     assert main(["demos", "list", scenario, "--data-dir", str(tmp_path), "--robot", "A"]) == 0
     assert "A #1 request Wait" in capsys.readouterr().out
+
+
+# -- property: valid but extreme values of every message type, on every key ----------------
+
+_EXTREME_FLOATS = st.one_of(
+    st.sampled_from([0.0, -0.0, 1e308, -1e308, 5e-324, 255.0, 256.0, -1.0]),
+    st.floats(allow_nan=False, allow_infinity=False),
+)
+_EXTREME_INTS = st.one_of(
+    st.sampled_from([0, -1, 1, 2**31, 2**63 - 1, -(2**63)]), st.integers(-(2**63), 2**63 - 1)
+)
+_STRS = st.one_of(
+    st.sampled_from(["", "A", "B", "world", "hub", "x" * MAX_STR]), st.text(max_size=MAX_STR)
+)
+_PLAIN = st.recursive(
+    st.one_of(_EXTREME_FLOATS, _EXTREME_INTS, st.booleans(), st.none(), st.text(max_size=20)),
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=8), inner, max_size=4)
+    ),
+    max_leaves=12,
+)
+
+
+def _strategy(tp) -> st.SearchStrategy:
+    """Values of a declared field type, at and around its limits (but encodable)."""
+    if typing.get_origin(tp) is typing.Annotated:
+        tp = typing.get_args(tp)[0]
+    if tp is float:
+        return _EXTREME_FLOATS
+    if tp is bool:
+        return st.booleans()
+    if tp is int:
+        return _EXTREME_INTS
+    if tp is str:
+        return _STRS
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        return st.lists(_strategy(typing.get_args(tp)[0]), max_size=6).map(tuple)
+    if origin is dict:
+        key_tp, val_tp = typing.get_args(tp)
+        if val_tp is typing.Any:
+            return st.dictionaries(st.text(max_size=8), _PLAIN, max_size=5)
+        return st.dictionaries(_strategy(key_tp), _strategy(val_tp), max_size=6)
+    raise TypeError(tp)
+
+
+def _messages() -> st.SearchStrategy:
+    def of(cls):
+        hints = typing.get_type_hints(cls, include_extras=True)
+        fields = {name: _strategy(hints[name]) for name in cls.__struct_fields__}
+        return st.fixed_dictionaries(fields).map(lambda kw: cls(**kw))
+
+    return st.one_of([of(cls) for cls in message_types().values()])
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    msg=_messages(),
+    sender=_STRS.filter(bool).map(lambda s: s[:64]),
+    time=st.sampled_from([0.0, 1.0, 1e9, 1e308, -1.0]),
+    seq=_EXTREME_INTS.filter(lambda n: n >= 0),
+)
+def test_valid_but_extreme_messages_never_raise_in_a_robot_or_the_hub(
+    hostile_session, msg, sender, time, seq
+):
+    s = hostile_session
+    keys = Keys(s.scenario.session)
+    payload = encode(msg, sender, seq, time)
+    robot_keys = [keys.obs("A"), keys.act_done("A"), keys.demo("A")]
+    hub_keys = [keys.clock, keys.snapshot, keys.ground_truth, keys.act_truth("A")]
+    hub_keys += [keys.status("A"), keys.request("A"), keys.ack("A"), keys.act_done("B")]
+    for key in robot_keys:
+        s.robots["A"].agent.handle(key, payload)
+    for key in hub_keys:
+        s.hub.handle(key, payload)
+    s.world.handle(keys.act("A"), payload)
+    s.robots["A"].agent.publish_status()  # and it can still tell the world about itself
+    s.hub.publish_teacher_status()
+    assert all(abs(x) <= 255 for d in s.robots["A"].store.all() for x in d.state)
+
+
+@pytest.fixture(scope="module")
+def hostile_session(tmp_path_factory):
+    s = memory_session(tmp_path_factory.mktemp("hostile"))
+    s.step(30)
+    yield s
+    s.close()
