@@ -29,7 +29,7 @@ from deploy.acl import Bundle, Fleet, access_control, fleet_from_scenario, main,
 from deploy.launcher import wait_for_port
 from protocol.errors import ConfigError
 from protocol.keys import Keys
-from protocol.messages import Demonstration, decode, encode
+from protocol.messages import Demonstration, Request, Status, decode, encode
 from tests.fixtures.paths import BALLSORT
 from tests.fixtures.processes import REPO, exit_code, free_port, wait_until
 
@@ -435,6 +435,17 @@ def _impostor_demo(i: int) -> bytes:
     return encode(body, "hub", i, 0.0)
 
 
+def _hostile_own_keys(i: int) -> tuple[bytes, bytes]:
+    """What robot A's credentials may publish (its own status and request keys) but that
+    does not fit the scenario: 3 feature names and 1 value (hostile-input case 2)."""
+    status = Status(
+        "autonomous", ("R", "G", "B"), (1.0,), "Wait", "Wait", i, 1, "confident",
+        0.9, 0.5, 0.1, 1.0, 1, 1, 0, 1, 0, False, {}, 0,
+    )  # fmt: skip
+    request = Request(i, True, "low_confidence", ("x",), (1.0, 2.0), ("Wait",), "", 0.1, 0.0)
+    return encode(status, "A", i, 0.0), encode(request, "A", i, 0.0)
+
+
 @pytest.mark.integration
 def test_task1_learns_over_tls_with_access_control(tmp_path, certs, session_name, processes):
     """Router, robots A and B, hub and world, each with its own identity from the generated
@@ -469,7 +480,8 @@ def test_task1_learns_over_tls_with_access_control(tmp_path, certs, session_name
         intruder = stack.enter_context(_open(conf["intruder"], connect=endpoint))
         sink = Sink(probe, f"{root}/robot/*/demo")
         forged = [impostor.declare_publisher(f"{root}/robot/{r}/demo") for r in ("A", "B")]
-        for pub in forged:  # it knows the robots listen: its demonstrations are really sent
+        own = [impostor.declare_publisher(f"{root}/robot/A/{k}") for k in ("status", "request")]
+        for pub in forged + own:  # it knows who listens: its messages are really sent
             assert wait_until(lambda p=pub: p.matching_status.matching, 20)
         stop, sent = threading.Event(), [0]
 
@@ -478,6 +490,8 @@ def test_task1_learns_over_tls_with_access_control(tmp_path, certs, session_name
                 for pub in forged:
                     pub.put(_impostor_demo(sent[0]))
                 intruder.put(f"{root}/robot/B/demo", _impostor_demo(sent[0]))
+                for pub, payload in zip(own, _hostile_own_keys(sent[0]), strict=True):
+                    pub.put(payload)  # allowed by the ACL: the hub must refuse it itself
                 sent[0] += 1
                 stop.wait(0.02)  # pacing the attack, not synchronising
 
@@ -501,11 +515,15 @@ def test_task1_learns_over_tls_with_access_control(tmp_path, certs, session_name
         assert r["rejected"] == 0, (rid, r)  # not one forged message reached a robot
         acked += r["demonstrations"] + r["corrections"]
     assert sent[0] > 20, "the attack did not run"
+    # every hostile status and request on robot A's own keys reached the hub and was
+    # rejected there (the attack stops only after the hub has exited: a lower bound)
+    assert summary["hub_rejected"] >= 2 * (sent[0] - 50), (summary["hub_rejected"], sent[0])
     forged_seen = [d for d in delivered if d.startswith("impostor-")]
     assert forged_seen == [], f"{len(forged_seen)} forged demonstrations delivered"
     assert len(set(delivered)) >= acked > 0  # every acknowledged demonstration flowed
     print(
         f"\nTLS+ACL session: {acked} demonstrations acknowledged, {len(delivered)} hub "
         f"demonstrations seen by a viewer; {2 * sent[0]} forged ones sent with robot A's "
-        f"identity and {sent[0]} by an unknown client: 0 delivered"
+        f"identity and {sent[0]} by an unknown client: 0 delivered; {2 * sent[0]} hostile "
+        f"statuses and requests on A's own keys, {summary['hub_rejected']} rejected by the hub"
     )
