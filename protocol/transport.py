@@ -73,17 +73,42 @@ class Inbox:
     ``SimpleQueue.get`` that follows a ``get_nowait`` can wait forever (the lock is left
     released, the retry's timeout goes negative, and a negative timeout means no
     timeout). The world's pacing loop hit exactly that.
+
+    Bounded: at most ``max_samples`` samples and ``max_bytes`` of payload wait at once;
+    a sample beyond either is dropped (never blocking zenoh's thread), counted in
+    ``dropped`` and logged, rate-limited.
     """
 
-    def __init__(self) -> None:
-        self._q: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    def __init__(self, max_samples: int = 16_384, max_bytes: int = 64 << 20) -> None:
+        self._q: queue.Queue[tuple[str, bytes]] = queue.Queue(max_samples)
+        self._max_bytes = max_bytes
+        self._bytes = 0
+        self._lock = threading.Lock()
+        self.dropped = 0
 
     def push(self, key: str, payload: bytes) -> None:
-        self._q.put((key, payload))
+        size = len(payload)
+        with self._lock:
+            full = self._bytes + size > self._max_bytes
+            if not full:
+                try:
+                    self._q.put_nowait((key, payload))
+                    self._bytes += size
+                except queue.Full:
+                    full = True
+            if full:
+                self.dropped += 1
+                if self.dropped <= 10 or self.dropped % 1000 == 0:
+                    log.warning("inbox full: dropped sample #%d on %s", self.dropped, key)
+
+    def _taken(self, item: tuple[str, bytes]) -> tuple[str, bytes]:
+        with self._lock:
+            self._bytes -= len(item[1])
+        return item
 
     def get(self, timeout: float | None) -> tuple[str, bytes] | None:
         try:
-            return self._q.get(timeout=timeout)
+            return self._taken(self._q.get(timeout=timeout))
         except queue.Empty:
             return None
 
@@ -91,7 +116,7 @@ class Inbox:
         out: list[tuple[str, bytes]] = []
         while len(out) < limit:
             try:
-                out.append(self._q.get_nowait())
+                out.append(self._taken(self._q.get_nowait()))
             except queue.Empty:
                 break
         return out

@@ -237,7 +237,7 @@ class HubRuntime:
         """Stop, write the session summary (the same file for every teacher) and return it."""
         if self.summary is not None:
             return self.summary
-        self.summary = self.hub.summary()
+        self.summary = {**self.hub.summary(), "hub_inbox_dropped": self.inbox.dropped}
         self.hub.close()
         self._decisions.close()
         for h in self._handles:

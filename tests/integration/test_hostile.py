@@ -133,6 +133,7 @@ def test_hostile_messages_are_counted_and_the_session_still_learns(
 
     summary = json.loads((data / "summary.json").read_text())
     assert summary["phase"] == "done", summary
+    assert summary["hub_inbox_dropped"] == 0  # the flood fit the hub's bounded inbox
     counted = {"hub": summary["hub_rejected"]}
     for rid, r in summary["robots"].items():
         assert r["learned"], (rid, r)

@@ -274,3 +274,17 @@ def hostile_session(tmp_path_factory):
     s.step(30)
     yield s
     s.close()
+
+
+def test_an_inbox_is_bounded_in_samples_and_bytes_and_counts_what_it_drops():
+    from protocol.transport import Inbox
+
+    inbox = Inbox(max_samples=3, max_bytes=100)
+    for i in range(5):
+        inbox.push(f"k{i}", b"x")
+    assert inbox.dropped == 2 and [k for k, _ in inbox.drain()] == ["k0", "k1", "k2"]
+    inbox.push("big", b"x" * 101)
+    inbox.push("fits", b"x" * 100)
+    assert inbox.dropped == 3 and inbox.get(0.0) == ("fits", b"x" * 100)
+    inbox.push("again", b"x" * 100)  # what was taken frees its bytes
+    assert inbox.dropped == 3 and inbox.get(0.0)[0] == "again"
