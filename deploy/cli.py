@@ -38,6 +38,12 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="endpoint of the run's router (the scenario's network.router_listen)",
     )
+    g.add_argument(
+        "--teacher-model",
+        choices=("fast", "human"),
+        default=None,
+        help="the scripted teacher's model: fast, or human-like (docs/scenarios.md)",
+    )
     g.add_argument("--log-level", default="INFO")
 
 
@@ -48,6 +54,7 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         speed=args.speed,
         seed=args.seed,
         data_dir=args.data_dir,
+        teacher_model=args.teacher_model,
     )
     if args.router_endpoint:
         sc = dataclasses.replace(
@@ -65,6 +72,7 @@ def scenario_override_args(args: argparse.Namespace) -> list[str]:
         ("--seed", args.seed),
         ("--data-dir", args.data_dir),
         ("--router-endpoint", args.router_endpoint),
+        ("--teacher-model", args.teacher_model),
         ("--log-level", args.log_level),
     ):
         if value is not None:
@@ -193,6 +201,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         first_seed=args.seed,
         out_dir=args.out,
         trial_timeout=args.trial_timeout,
+        teacher_model=args.teacher_model or "",
     )
     report = run(cfg, stop_on_signals(), command="flexmlfd " + " ".join(sys.argv[1:]))
     print((Path(cfg.out_dir) / "results.md").read_text())
@@ -404,6 +413,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1, help="first seed (trial k uses seed + k)")
     p.add_argument("--out", default="results/experiment", help="output directory")
     p.add_argument("--trial-timeout", type=float, default=900.0, help="wall seconds per trial")
+    p.add_argument(
+        "--teacher-model",
+        choices=("fast", "human"),
+        default=None,
+        help="the scripted teacher's model for every trial (default: each scenario's own)",
+    )
     p.add_argument("--log-level", default="INFO")
     p.set_defaults(func=cmd_experiment)
 

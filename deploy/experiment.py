@@ -37,6 +37,7 @@ class ExperimentConfig:
     first_seed: int = 1
     out_dir: str = "results/experiment"
     trial_timeout: float = 900.0
+    teacher_model: str = ""  # fast or human; "": each scenario's own
 
     def __post_init__(self) -> None:
         if not self.scenarios:
@@ -81,6 +82,8 @@ def run_trial(scenario: str, seed: int, out: Path, cfg: ExperimentConfig) -> dic
         "--timeout",
         str(cfg.trial_timeout),
     ]
+    if cfg.teacher_model:
+        argv += ["--teacher-model", cfg.teacher_model]
     out.parent.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     with out.with_name(f"{out.name}-up.log").open("wb") as log:  # `up` clears ``out``

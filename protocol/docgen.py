@@ -1,12 +1,15 @@
 """Generate the message tables of docs/protocol.md from the message declarations.
 
-``python -m protocol.docgen`` prints them; a test checks docs/protocol.md contains
-exactly this text between the ``<!-- messages:begin -->`` / ``end`` markers.
+``python -m protocol.docgen`` prints them, ``--write`` puts them into docs/protocol.md;
+a test checks docs/protocol.md contains exactly this text between the
+``<!-- messages:begin -->`` / ``end`` markers.
 """
 
 from __future__ import annotations
 
 import inspect
+import sys
+from pathlib import Path
 
 from protocol.messages import message_types, schema_table
 
@@ -24,5 +27,14 @@ def message_tables() -> str:
     return "\n".join(parts)
 
 
+def write(path: Path = Path("docs/protocol.md")) -> None:
+    text = path.read_text()
+    start, end = text.index(BEGIN), text.index(END) + len(END)
+    path.write_text(text[:start] + f"{BEGIN}\n{message_tables()}{END}" + text[end:])
+
+
 if __name__ == "__main__":
-    print(f"{BEGIN}\n{message_tables()}{END}")
+    if "--write" in sys.argv[1:]:
+        write()
+    else:
+        print(f"{BEGIN}\n{message_tables()}{END}")

@@ -555,7 +555,10 @@ class Request(Message):
 class Demonstration(Message):
     """Hub → robot: the right action, for a request (kind "request") or a correction.
 
-    For a correction, ``decision_id`` names the wrong autonomous decision.
+    For a correction, ``decision_id`` names the wrong autonomous decision (stored with
+    that decision's state). For a request, ``seen_at`` is the simulation time of the
+    robot's state the teacher judged (-1: the envelope's time, a teacher that answers
+    from what it sees as it sends); the robot stores its state as of then.
     """
 
     TYPE: ClassVar[str] = "demo"
@@ -564,6 +567,7 @@ class Demonstration(Message):
     action: Str
     request_id: int
     decision_id: int
+    seen_at: Float = -1.0
 
 
 class DemoAck(Message):

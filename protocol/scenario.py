@@ -184,6 +184,13 @@ class FeatureSpec:
     def local(self) -> tuple[str, ...]:
         return self.o + self.s + self.c
 
+    def moved(self, feature: str, before: float, after: float, tolerance: float) -> bool:
+        """Whether a feature moved by more than ``tolerance`` of its scale (its declared
+        range's width, else max(1, |before|))."""
+        bounds = self.ranges.get(feature) or self.ranges.get(feature.rpartition(".")[2])
+        scale = bounds[1] - bounds[0] if bounds is not None else max(1.0, abs(before))
+        return abs(after - before) > tolerance * scale
+
     def admits(self, feature: str, value: float) -> bool:
         """Whether ``value`` is one ``feature`` may take (its declared range, else bounded
         by MAX_FEATURE_VALUE; a teammate's ``<mate>.<f>`` takes the range of ``f``)."""
@@ -312,6 +319,10 @@ class RobotSpec:
     withdraw_after: float = 0.0  # seconds of confidence before a request is withdrawn
     ask_after: float = 0.0  # seconds of doubt (robot stopped) before it asks
     group: str = ""  # robots of one group pool their demonstrations (common policy)
+    # how far the robot's state may have moved since the state a teacher's answer labels
+    # (per feature, as a share of its declared range, else of max(1, |value|)) for the
+    # robot to still execute the answer; beyond it the label is stored, not executed
+    answer_tolerance: float = 0.25
 
     def __post_init__(self) -> None:
         _valid_id(self.id, "id")
@@ -332,6 +343,11 @@ class RobotSpec:
             self.ask_after >= 0,
             "ask_after",
             f"must be >= 0 seconds, got {self.ask_after}",
+        )
+        _require(
+            self.answer_tolerance >= 0,
+            "answer_tolerance",
+            f"must be >= 0, got {self.answer_tolerance}",
         )
         comm_actions = [c.action for c in self.comm]
         _require(
@@ -422,16 +438,25 @@ SELECTIONS = (
 
 @dataclass(frozen=True)
 class TeacherSpec:
-    """The teacher at the hub: scripted (an oracle) or a person; timing in sim seconds."""
+    """The teacher at the hub: scripted (an oracle) or a person; timing in sim seconds.
+
+    ``model`` sets the scripted teacher's defaults: ``fast`` answers in 1-2 s from what it
+    sees as it answers, and never errs; ``human`` behaves like a person (docs/scenarios.md):
+    it reads the request's state when it starts to look, answers after a lognormal
+    reaction time (median 4 s, p95 10 s) that grows with the queue, and gives a wrong label
+    with probability ``mistake_rate``. A field given in the scenario overrides the model's.
+    """
 
     kind: str = "scripted"
     oracle: str = ""
     selection: str = "random"
-    response_time: Distribution = field(
-        default_factory=lambda: Distribution(kind="uniform", low=1.0, high=2.0)
-    )
-    correction_time: Distribution = field(default_factory=lambda: Distribution(value=1.0))
-    notice_delay: float = 0.5
+    model: str = "fast"
+    response_time: Distribution | None = None
+    correction_time: Distribution | None = None
+    notice_delay: float | None = None
+    mistake_rate: float | None = None  # share of answers that name a wrong action
+    queue_slowdown: float | None = None  # reaction time x (1 + this x (queue length - 1))
+    look: str | None = None  # "start": reads the state when it starts; "answer": as it sends
     corrections: bool = True
 
     def __post_init__(self) -> None:
@@ -446,7 +471,51 @@ class TeacherSpec:
             "selection",
             f"must be one of {', '.join(SELECTIONS)}, got {self.selection!r}",
         )
+        _require(
+            self.model in TEACHER_MODELS,
+            "model",
+            f"must be one of {', '.join(TEACHER_MODELS)}, got {self.model!r}",
+        )
+        for name, value in TEACHER_MODELS[self.model].items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
         _require(self.notice_delay >= 0, "notice_delay", f"must be >= 0, got {self.notice_delay}")
+        _require(
+            0 <= self.mistake_rate <= 1,
+            "mistake_rate",
+            f"must be in [0, 1], got {self.mistake_rate}",
+        )
+        _require(
+            self.queue_slowdown >= 0,
+            "queue_slowdown",
+            f"must be >= 0, got {self.queue_slowdown}",
+        )
+        _require(
+            self.look in ("start", "answer"), "look", f"must be start or answer, got {self.look!r}"
+        )
+
+
+#: The scripted teacher's models: the defaults of the teacher fields left unset.
+TEACHER_MODELS: dict[str, dict[str, Any]] = {
+    "fast": {
+        "response_time": Distribution(kind="uniform", low=1.0, high=2.0),
+        "correction_time": Distribution(value=1.0),
+        "notice_delay": 0.5,
+        "mistake_rate": 0.0,
+        "queue_slowdown": 0.0,
+        "look": "answer",
+    },
+    "human": {
+        # lognormal, median 4 s and p95 10 s: mean 4.67 s, sd 2.82 s
+        "response_time": Distribution(kind="lognormal", mean=4.67, sd=2.82),
+        # lognormal, median 3 s and p95 8 s
+        "correction_time": Distribution(kind="lognormal", mean=3.58, sd=2.34),
+        "notice_delay": 1.5,
+        "mistake_rate": 0.03,
+        "queue_slowdown": 0.1,
+        "look": "start",
+    },
+}
 
 
 @dataclass(frozen=True)
@@ -593,8 +662,9 @@ def _connectable(listen: str) -> str:
 # -- loading ---------------------------------------------------------------------------------
 
 
-def load_scenario(path: str | Path, **overrides: Any) -> Scenario:
-    """Read and validate a scenario file; ``overrides`` replace top-level fields."""
+def load_scenario(path: str | Path, teacher_model: str | None = None, **overrides: Any) -> Scenario:
+    """Read and validate a scenario file; ``overrides`` replace top-level fields and
+    ``teacher_model`` the teacher's model (fast or human)."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -603,6 +673,8 @@ def load_scenario(path: str | Path, **overrides: Any) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("scenario", f"{path}: not valid TOML: {exc}") from None
     data.update({k: v for k, v in overrides.items() if v is not None})
+    if teacher_model is not None and isinstance(data.get("teacher"), dict):
+        data["teacher"] = {**data["teacher"], "model": teacher_model}
     return scenario_from_dict(data)
 
 

@@ -145,6 +145,7 @@ class RobotAgent:
         self.history: OrderedDict[int, ExecutedDecision] = OrderedDict()
         self._history_size = history
         self._next_status = 0.0
+        self.n_moved_answers = 0  # answers stored but not executed: the state had moved
         self._awaited_policy = 0  # generation including the newest demonstration
         self._awaited_since = 0.0
         # what each key kind of this robot carries, who may send it, and who handles it
@@ -607,12 +608,30 @@ class RobotAgent:
             self._ack(demo, False, f"request {demo.request_id} is not open", ())
             return
         assert self.state is not None
-        state = self._state_at(sent_at)  # the most recent state, not the one that asked
-        if self._store(demo, state, self._decision_seq + 1):
+        # the state the teacher judged, not the one that asked nor the one now
+        labelled = self._state_at(demo.seen_at if demo.seen_at >= 0 else sent_at)
+        if self._store(demo, labelled, self._decision_seq + 1):
             self._close_request("answered")
-            self._execute(demo.action, "demonstrated")
+            if self._moved_since(labelled):
+                # stored as given, but not executed blindly: the robot decides afresh on
+                # its current state (it may ask again) once the new policy is in
+                self.mode = Mode.AUTONOMOUS
+                self.n_moved_answers += 1
+            else:
+                self._execute(demo.action, "demonstrated")
             self.publish_status()  # a demonstrated communication action: the next
             # observation brings the next decision, once the new policy is in
+
+    def _moved_since(self, labelled: tuple[float, ...]) -> bool:
+        """Whether the robot's state has moved beyond ``answer_tolerance`` since the
+        state a teacher labelled."""
+        assert self.state is not None
+        tol, features = self.spec.answer_tolerance, self.spec.features
+        now = self.state.tolist()
+        return any(
+            features.moved(name, before, after, tol)
+            for name, before, after in zip(self.features, labelled, now, strict=True)
+        )
 
     def _on_correction(self, demo: Demonstration) -> None:
         record = self.history.get(demo.decision_id)

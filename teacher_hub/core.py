@@ -353,12 +353,15 @@ class HubCore:
     def _new_demo_id(self) -> str:
         return f"{self._demo_prefix}-{next(self._demo_seq)}"
 
-    def demonstrate(self, robot_id: str, request_id: int, action: str) -> bool:
-        """Answer an open request. False (nothing sent) if it is no longer open."""
+    def demonstrate(
+        self, robot_id: str, request_id: int, action: str, seen_at: float = -1.0
+    ) -> bool:
+        """Answer an open request about the robot's state at sim time ``seen_at`` (when
+        the teacher looked; -1: now). False (nothing sent) if it is no longer open."""
         req = self.pending.get(robot_id)
         if req is None or req.request_id != request_id:
             return False
-        demo = Demonstration(self._new_demo_id(), "request", action, request_id, 0)
+        demo = Demonstration(self._new_demo_id(), "request", action, request_id, 0, seen_at)
         self.waits.append(self.now - req.opened_at)
         self._send(robot_id, demo)
         self._remove_pending(robot_id)
@@ -451,6 +454,8 @@ class HubCore:
                 "queue_mean": self._queue_area / elapsed if elapsed > 0 else 0.0,
                 "queue_max": self.max_queue,
                 "unacknowledged": len(self.unacked),
+                "model": self.scenario.teacher.model,
+                "wrong_labels": getattr(self.teacher, "wrong_labels", 0),
             },
             "hub_rejected": self.rejections.count,
             "world_rejected": self.world_rejected,

@@ -1,9 +1,12 @@
 """The scripted teacher ("standard controller"): an oracle that answers consistently.
 
 It serves one robot at a time: picks a pending request with the hub's selection
-function, takes a sampled response time (simulation seconds) and demonstrates the
-oracle's action. When no request is pending it watches autonomous actions: a wrong one
-that finishes while it is free is corrected after ``notice_delay`` (plus a sampled
+function, takes a sampled response time (simulation seconds, longer with a longer
+queue for the human-like model) and demonstrates the oracle's action for the state it
+judged: the one it sees as it answers (``look = "answer"``, the fast model) or the one it
+read when it started to look (``"start"``, a person). With ``mistake_rate`` it names a
+wrong action instead. When no request is pending it watches autonomous actions: a wrong
+one that finishes while it is free is corrected after ``notice_delay`` (plus a sampled
 correction time); mistakes made while it is busy with another robot go unnoticed.
 """
 
@@ -31,6 +34,8 @@ class _Job:
     request_id: int = 0
     decision_id: int = 0
     action: str = ""
+    # what a teacher that reads when it starts to look saw: truth and state, and when
+    seen: tuple[dict, dict[str, float], float] | None = None
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,7 @@ class ScriptedTeacher:
         self.job: _Job | None = None
         self.mistakes: deque[_Mistake] = deque()
         self.missed_mistakes = 0
+        self.wrong_labels = 0  # answers that named a wrong action on purpose (mistake_rate)
 
     @property
     def serving_robot(self) -> str:
@@ -68,24 +74,54 @@ class ScriptedTeacher:
         assert job is not None
         hub.add_busy(hub.now - job.started_at)
         if job.kind == "request":
-            truth = hub.truth.get(job.robot_id)
-            if truth is None:
+            seen = job.seen or self._look(hub, job.robot_id)
+            if seen is None:
                 log.warning("no ground truth for %s yet; cannot answer", job.robot_id)
                 return
-            view = hub.robots[job.robot_id]
-            accepted = consult(self.oracle, job.robot_id, truth, view.state_dict())
+            truth, state, seen_at = seen
+            accepted = consult(self.oracle, job.robot_id, truth, state)
             if accepted is not None:
-                hub.demonstrate(job.robot_id, job.request_id, accepted[0])
+                action = self._perhaps_wrong(hub, job.robot_id, accepted)
+                hub.demonstrate(job.robot_id, job.request_id, action, seen_at)
         elif hub.corrections_enabled:
             hub.correct(job.robot_id, job.decision_id, job.action)
         hub.publish_teacher_status()
+
+    def _look(self, hub: HubCore, rid: str) -> tuple[dict, dict[str, float], float] | None:
+        """Truth and state as the teacher sees them now, and the time they are of (-1 for
+        the fast model: the robot records the state as of the answer's arrival)."""
+        truth = hub.truth.get(rid)
+        if truth is None:
+            return None
+        seen_at = hub.now if self.spec.look == "start" else -1.0
+        return dict(truth), hub.robots[rid].state_dict(), seen_at
+
+    def _perhaps_wrong(self, hub: HubCore, rid: str, accepted: tuple[str, ...]) -> str:
+        """The oracle's action, or with ``mistake_rate`` another of the robot's actions."""
+        if not self.spec.mistake_rate or self.rng.random() >= self.spec.mistake_rate:
+            return accepted[0]
+        others = [a for a in hub.scenario.robot(rid).actions.names if a not in accepted]
+        if not others:
+            return accepted[0]
+        self.wrong_labels += 1
+        return str(others[int(self.rng.integers(len(others)))])
 
     def _start_next(self, hub: HubCore) -> None:
         req = hub.select()
         now = hub.now
         if req is not None:
-            duration = self.spec.response_time.sample(self.rng)
-            self.job = _Job(req.robot_id, "request", now, now + duration, request_id=req.request_id)
+            waiting = max(0, len(hub.pending) - 1)
+            slower = 1.0 + self.spec.queue_slowdown * waiting
+            duration = self.spec.response_time.sample(self.rng) * slower
+            seen = self._look(hub, req.robot_id) if self.spec.look == "start" else None
+            self.job = _Job(
+                req.robot_id,
+                "request",
+                now,
+                now + duration,
+                request_id=req.request_id,
+                seen=seen,
+            )
         elif self.mistakes and self.mistakes[0].noticed_at <= now:
             m = self.mistakes.popleft()
             if not hub.corrections_enabled:

@@ -424,7 +424,12 @@ class TeacherApp(App[dict]):
             self.say(f"robot {rid} has a new request #{req.request_id}: look again", "warning")
             return
         waited = hub.now - req.opened_at
-        if not hub.demonstrate(rid, req.request_id, action):
+        asked = hub.robots[rid].request
+        # the answer labels the state the request shows (the robot's state when it asked)
+        seen_at = (
+            asked.opened_at if asked is not None and asked.request_id == req.request_id else -1.0
+        )
+        if not hub.demonstrate(rid, req.request_id, action, seen_at):
             self.say(f"request #{req.request_id} of robot {rid} is no longer open", "warning")
             return
         self.teacher.answered(hub, req.received_at)
@@ -646,7 +651,21 @@ class TeacherApp(App[dict]):
         paused = " (paused)" if rid in self.teacher.paused else ""
         out.add_row("mode", Text(self.mode(view) + paused))
         state = view.state_dict()
-        if state:
+        req = hub.pending.get(rid)
+        asked = view.request
+        if req is not None and asked is not None and asked.request_id == req.request_id:
+            shown = dict(zip(asked.features, asked.state, strict=True))  # what an answer labels
+            out.add_row("state", Text("  ".join(f"{k} = {_plain(v)}" for k, v in shown.items())))
+            if self._moved(rid, shown, state):
+                now = "  ".join(f"{k} = {_plain(v)}" for k, v in state.items())
+                out.add_row(
+                    "⚠ changed",
+                    Text(
+                        f"since shown: now {now} (an answer labels the state above)",
+                        style="bold red",
+                    ),
+                )
+        elif state:
             out.add_row("state", Text("  ".join(f"{k} = {_plain(v)}" for k, v in state.items())))
         else:
             out.add_row("state", Text("— (no decision yet)", style="dim"))
@@ -660,7 +679,6 @@ class TeacherApp(App[dict]):
                     f"{s.reason} · policy of {s.policy_size} demonstrations"
                 ),
             )
-        req = hub.pending.get(rid)
         if req is not None:
             asked = view.request
             why = (
@@ -710,6 +728,14 @@ class TeacherApp(App[dict]):
         for severity, text in self.messages[-12:]:
             t.append(text + "\n", style=styles.get(severity, "dim"))
         return t
+
+    def _moved(self, rid: str, shown: dict[str, float], now: dict[str, float]) -> bool:
+        """Whether the robot's state moved beyond its answer tolerance since it was shown."""
+        spec = self.hub.scenario.robot(rid)
+        return any(
+            spec.features.moved(k, v, now.get(k, v), spec.answer_tolerance)
+            for k, v in shown.items()
+        )
 
     def _hint(self, rid: str, truth: Mapping[str, Any] | None, state: dict[str, float]) -> str:
         if self.hub.oracle is None:

@@ -115,19 +115,33 @@ async def wait_for(pilot, cond: Callable[[], bool], timeout: float) -> bool:
     return cond()
 
 
+def colour_seen(state: dict[str, float]) -> str:
+    """The ball a person reads off the robot's R, G, B readings on screen."""
+    r, g, b = state["R"], state["G"], state["B"]
+    if r + g + b == 0:
+        return "none"
+    if b > r:
+        return "blue"
+    return "yellow" if g > 120 else "red"
+
+
 async def answer_next(pilot, app: TeacherApp, rule: Rule = task1) -> str | None:
-    """Tab to the next request (suggested order) and press the key of the right action."""
+    """Tab to the next request (suggested order) and press the key of the right action
+    for the state the request shows (what an answer labels), as a person reads it."""
     if not app.order():
         return None
     await pilot.press("tab")
     rid = app.selected
     truth = app.hub.truth.get(rid)
-    state = app.hub.robots[rid].state_dict()
-    if rid not in app.hub.pending or not truth or rid in app.teacher.paused:
+    asked = app.hub.robots[rid].request
+    pending = app.hub.pending.get(rid)
+    if pending is None or not truth or rid in app.teacher.paused or asked is None:
         return None
-    if (truth["head"] == "none") != (sum(state.values()) == 0):
-        return None  # a ball just arrived: answer once the robot has seen it, as a person would
-    action = rule(rid, dict(truth), state)
+    if asked.request_id != pending.request_id:
+        return None
+    state = dict(zip(asked.features, asked.state, strict=True))
+    seen = {**truth, "head": colour_seen(state)}
+    action = rule(rid, seen, state)
     await pilot.press(str(app.actions[rid].index(action) + 1))
     return action
 

@@ -196,7 +196,8 @@ def test_protocol_doc_matches_code():
     from protocol.docgen import BEGIN, END, message_tables
 
     doc = Path("docs/protocol.md").read_text()
-    assert f"{BEGIN}\n{message_tables()}{END}" in doc, "regenerate: python -m protocol.docgen"
+    regenerate = "regenerate: python -m protocol.docgen --write"
+    assert f"{BEGIN}\n{message_tables()}{END}" in doc, regenerate
     for tag in message_types():
         assert f"`{tag}`" in doc
 

@@ -1,0 +1,75 @@
+"""A demonstration labels the state the teacher judged (``seen_at``), and a robot whose
+state has moved since does not execute it blindly."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from protocol.keys import Keys
+from protocol.messages import Demonstration, Observation, encode
+from tests.fixtures.harness import memory_session
+
+BLUE = {"R": 40.0, "G": 70.0, "B": 205.0, "Empty": 0.0}
+
+
+def _asking(tmp_path):
+    """Robot A with an open request (no hub: the test is the teacher)."""
+    s = memory_session(tmp_path, with_hub=False)
+    agent = s.robots["A"].agent
+    assert s.run_until(lambda: agent.request is not None, 30)
+    return s, agent
+
+
+def _answer(agent, keys, action: str, seen_at: float, n: int) -> None:
+    demo = Demonstration(f"t-{n}", "request", action, agent.request.request_id, 0, seen_at)
+    agent.handle(keys.demo("A"), encode(demo, "hub", n, agent.now))
+
+
+def test_the_answer_is_stored_with_the_state_the_teacher_saw_and_not_executed(tmp_path):
+    s, agent = _asking(tmp_path)
+    try:
+        keys = Keys(s.scenario.session)
+        shown, shown_at = tuple(agent.state.tolist()), agent.now
+        later = agent.now + 0.5  # a blue ball arrives while the teacher answers
+        agent.handle(keys.obs("A"), encode(Observation(BLUE, agent.episode), "world", 10**6, later))
+        assert tuple(agent.state.tolist()) != shown
+        _answer(agent, keys, "Wait", shown_at, 1)
+        (stored,) = s.robots["A"].store.all()
+        assert stored.state == shown and stored.action == "Wait"
+        assert agent.acting is None and agent.n_moved_answers == 1, "not executed blindly"
+        assert agent.request is None  # answered; it decides afresh on the blue ball
+    finally:
+        s.close()
+
+
+def test_an_answer_about_the_current_state_is_executed(tmp_path):
+    s, agent = _asking(tmp_path)
+    try:
+        keys = Keys(s.scenario.session)
+        now_state = tuple(agent.state.tolist())
+        action = "Wait" if agent.state[:3].sum() == 0 else "SortLeft"
+        _answer(agent, keys, action, agent.now, 1)
+        (stored,) = s.robots["A"].store.all()
+        assert stored.state == now_state
+        assert agent.n_moved_answers == 0 and agent.last_action == action
+    finally:
+        s.close()
+
+
+def test_answer_tolerance_is_the_scenarios(tmp_path):
+    """With a tolerance wide enough to cover any colour, the same late answer is executed."""
+    s0 = memory_session(tmp_path / "probe", with_hub=False)
+    sc = s0.scenario
+    s0.close()
+    robots = tuple(dataclasses.replace(r, answer_tolerance=10.0) for r in sc.robots)
+    s = memory_session(tmp_path, dataclasses.replace(sc, robots=robots), with_hub=False)
+    try:
+        agent, keys = s.robots["A"].agent, Keys(sc.session)
+        assert s.run_until(lambda: agent.request is not None, 30)
+        shown_at = agent.now
+        later = agent.now + 0.5
+        agent.handle(keys.obs("A"), encode(Observation(BLUE, agent.episode), "world", 10**6, later))
+        _answer(agent, keys, "Wait", shown_at, 1)
+        assert agent.n_moved_answers == 0 and agent.last_action == "Wait"
+    finally:
+        s.close()
