@@ -173,6 +173,10 @@ def aggregate(name: str, trials: list[dict[str, Any]]) -> dict[str, Any]:
         "learning_time": _mean_sd([t["learning_time"] for t in ok if t["learning_time"]]),
         "coordination_messages": _mean_sd(_per_robot(trials, coordination)),
         "eval_accuracy": _mean_sd(_per_robot(trials, accuracy)),
+        # wrong labels the scripted teacher gave on purpose, per robot (its mistake_rate)
+        "wrong_labels": _mean_sd(
+            [t["teacher"].get("wrong_labels", 0) / max(1, len(t["robots"])) for t in ok]
+        ),
     }
 
 
@@ -188,18 +192,20 @@ def markdown(rows: list[dict[str, Any]], cfg: ExperimentConfig, command: str) ->
         f"Command: `{command}`",
         "",
         f"Speed factor {cfg.speed:g}; seeds {cfg.first_seed}..{cfg.first_seed + cfg.trials - 1}"
-        " (one per trial, the same for every scenario). Per robot, mean ± sd over the"
+        " (one per trial, the same for every scenario); teacher model"
+        f" {cfg.teacher_model or 'as in each scenario'}. Per robot, mean ± sd over the"
         " completed trials.",
         "",
         "| scenario | completed | requested demos | corrections | learning time (s) |"
-        " coordination msgs / eval episode | eval accuracy (%) |",
-        "|---|---|---|---|---|---|---|",
+        " coordination msgs / eval episode | eval accuracy (%) | wrong labels given |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['scenario']} | {r['completed']}/{r['trials']} | {_fmt(r['demonstrations'])}"
             f" | {_fmt(r['corrections'])} | {_fmt(r['learning_time'], 0)}"
-            f" | {_fmt(r['coordination_messages'])} | {_fmt(r['eval_accuracy'], 1, pct=True)} |"
+            f" | {_fmt(r['coordination_messages'])} | {_fmt(r['eval_accuracy'], 1, pct=True)}"
+            f" | {_fmt(r['wrong_labels'])} |"
         )
     return "\n".join(lines) + "\n"
 
