@@ -52,7 +52,7 @@ log = logging.getLogger(__name__)
 NO_MODEL = Decision(None, 0.0, None, 1.0, math.inf, 0.0, Reason.NO_DATA)
 HEARTBEAT = 1.0  # sim seconds between status messages when nothing changes
 MAX_COMM_CHAIN = 3  # communication actions in a row before the robot waits for a new reading
-RECENT_STATES = 64  # states kept by time, to record a demonstration with the one it answered
+RECENT_STATES = 1024  # states kept by time (100 s at 10 Hz): a late answer finds its state
 POLICY_WAIT = 2.0  # wall seconds a decision may wait for the policy that includes a new demo
 RUN_ID_STRIDE = 10**9  # decision and request ids of the store's run r start at (r-1)*stride+1
 
@@ -364,15 +364,13 @@ class RobotAgent:
             self.state = self.assembler.vector()
             self._recent_states.append((self.now, tuple(self.state.tolist())))
 
-    def _state_at(self, time: float) -> tuple[float, ...]:
-        """The robot's most recent state as of ``time``: a demonstration answers what the
-        teacher saw when it sent it. Recorded with the state at arrival instead, a ball
-        reaching the head in between labelled a ball "Wait"; that one wrong point set its
-        boundary's threshold above what the robot could reach, and it asked forever."""
+    def _state_at(self, time: float) -> tuple[float, ...] | None:
+        """The robot's most recent state as of ``time`` (None: older than every state
+        kept): an answer labels the state the teacher judged, not the one at its arrival."""
         for at, state in reversed(self._recent_states):
             if at <= time:
                 return state
-        return self._recent_states[0][1]  # older than every state kept: the oldest one
+        return None
 
     def _share_changes(self) -> None:
         for feature, value in self.assembler.shared_changes().items():
@@ -607,9 +605,14 @@ class RobotAgent:
         if not self.requests.is_open(demo.request_id):
             self._ack(demo, False, f"request {demo.request_id} is not open", ())
             return
-        assert self.state is not None
-        # the state the teacher judged, not the one that asked nor the one now
-        labelled = self._state_at(demo.seen_at if demo.seen_at >= 0 else sent_at)
+        assert self.state is not None and self.request is not None
+        # the state the teacher judged: the request's own if it was judged before the
+        # request opened or as it opened, else the state the robot had at that time
+        seen = demo.seen_at if demo.seen_at >= 0 else sent_at
+        labelled = self.request.state if seen <= self.request.opened_at else self._state_at(seen)
+        if labelled is None:
+            self._ack(demo, False, f"the state at t={seen:g} is no longer known", ())
+            return
         if self._store(demo, labelled, self._decision_seq + 1):
             self._close_request("answered")
             if self._moved_since(labelled):

@@ -22,6 +22,7 @@ class OpenRequest:
     request_id: int
     opened_at: float
     decision: Decision
+    state: tuple[float, ...]  # the state it asks about
 
 
 class RequestLifecycle:
@@ -55,7 +56,7 @@ class RequestLifecycle:
     def open(self, decision: Decision, state: np.ndarray, now: float) -> OpenRequest:
         self._seq += 1
         self.count += 1
-        self.open_request = OpenRequest(self._seq, now, decision)
+        self.open_request = OpenRequest(self._seq, now, decision, tuple(state.tolist()))
         self._send(True, decision.reason.value, decision, state, now)
         return self.open_request
 

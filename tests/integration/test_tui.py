@@ -290,6 +290,28 @@ def test_teach_task1_to_completion_by_keys_detach_and_reattach(
         assert both <= r["robot_reported_demos"] <= both + late, (rid, r, late)
         fixed = s1["robots"][rid]["corrections"] + r["corrections"]
         assert fixed <= r["robot_reported_corrections"] <= fixed + late
+    # every label was stored with the state it was given for: the one the request showed
+    for rid in ("A", "B"):
+        station = fleet.scenario().robot_ids.index(rid)
+        for demo in stored_demos(fleet, rid):
+            if demo.kind != "request":
+                continue
+            seen = {"station": station, "rule": DEFAULT_RULES[station]}
+            state = dict(zip(("R", "G", "B"), demo.state, strict=True))
+            seen["head"] = colour_seen(state)
+            assert demo.action == task1(rid, seen, state), (rid, demo)
+
+
+def stored_demos(fleet, rid: str) -> list:
+    """A robot's store, read from its SQLite file."""
+    from robot_agent.store import DemoStore
+
+    sc = fleet.scenario()
+    store = DemoStore(sc.data_path / f"robot-{rid}.sqlite", sc.state_names(rid))
+    try:
+        return store.all()
+    finally:
+        store.close()
 
 
 def _poisoned(rid: str, truth: dict, state: dict) -> str:
