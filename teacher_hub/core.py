@@ -95,6 +95,9 @@ class HubCore:
         self._state_names = {rid: scenario.state_names(rid) for rid in scenario.robot_ids}
         self.pending: dict[str, PendingRequest] = {}
         self.truth: dict[str, Mapping[str, Any]] = {}
+        # sim time of each robot's newest truth: an answer from it labels the robot's state
+        # as of then (the world sends truth and observations in the same steps)
+        self.truth_at: dict[str, float] = {}
         self.unacked: dict[str, Demonstration] = {}
         self._demo_seq = itertools.count(1)
         self._demo_prefix = f"{hub_id}-{uuid.uuid4().hex[:8]}"
@@ -199,9 +202,10 @@ class HubCore:
             env = self.rejections.decode(key, payload, GroundTruth)
             if env is not None and env.sender == "world":
                 truth = env.body.truth  # type: ignore[union-attr]
-                self.truth.update(
-                    (r, t) for r, t in truth.items() if r in self.robots and isinstance(t, dict)
-                )
+                for rid, t in truth.items():
+                    if rid in self.robots and isinstance(t, dict):
+                        self.truth[rid] = t
+                        self.truth_at[rid] = env.time
             elif env is not None:
                 self.rejections.reject(key, f"sender {env.sender!r} may not send ground truth")
             return

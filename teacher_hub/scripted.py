@@ -88,13 +88,14 @@ class ScriptedTeacher:
         hub.publish_teacher_status()
 
     def _look(self, hub: HubCore, rid: str) -> tuple[dict, dict[str, float], float] | None:
-        """Truth and state as the teacher sees them now, and the time they are of (-1 for
-        the fast model: the robot records the state as of the answer's arrival)."""
+        """The newest truth about the robot, its state, and the sim time of that truth: the
+        answer labels the robot's state as of then, which is the state the truth describes
+        (the world publishes truth in a step with observations; not every observation
+        step has truth, so the answer's send time may be a newer state's)."""
         truth = hub.truth.get(rid)
         if truth is None:
             return None
-        seen_at = hub.now if self.spec.look == "start" else -1.0
-        return dict(truth), hub.robots[rid].state_dict(), seen_at
+        return dict(truth), hub.robots[rid].state_dict(), hub.truth_at.get(rid, hub.now)
 
     def _perhaps_wrong(self, hub: HubCore, rid: str, accepted: tuple[str, ...]) -> str:
         """The oracle's action, or with ``mistake_rate`` another of the robot's actions."""
