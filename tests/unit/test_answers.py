@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import pytest
+
 from protocol.keys import Keys
 from protocol.messages import Demonstration, Observation, encode
 from tests.fixtures.harness import memory_session
@@ -71,5 +73,34 @@ def test_answer_tolerance_is_the_scenarios(tmp_path):
         agent.handle(keys.obs("A"), encode(Observation(BLUE, agent.episode), "world", 10**6, later))
         _answer(agent, keys, "Wait", shown_at, 1)
         assert agent.n_moved_answers == 0 and agent.last_action == "Wait"
+    finally:
+        s.close()
+
+
+def _colour(state: tuple[float, ...]) -> str:
+    r, g, b = state[:3]
+    if r + g + b == 0:
+        return "none"
+    if b > r:
+        return "blue"
+    return "yellow" if g > 120 else "red"
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5, 6])
+def test_every_label_the_scripted_teacher_stores_matches_the_stored_state(tmp_path, seed):
+    """The teacher names the time of the truth it judged, so the robot stores the state
+    that truth describes, also when an observation arrives in a step without truth."""
+    from world_sim.tasks.ballsort.oracles import task1
+    from world_sim.tasks.ballsort.world import DEFAULT_RULES
+
+    s = memory_session(tmp_path, seed=seed)
+    try:
+        assert s.run_until(lambda: s.hub.phase == "done", max_sim_time=900), s.hub.summary()
+        for station, rid in enumerate(s.scenario.robot_ids):
+            for demo in s.robots[rid].store.all():
+                if demo.kind != "request":
+                    continue
+                truth = {"head": _colour(demo.state), "rule": DEFAULT_RULES[station]}
+                assert demo.action == task1(rid, truth, {}), (rid, demo)
     finally:
         s.close()
