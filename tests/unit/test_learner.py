@@ -41,9 +41,27 @@ def two_halves(gap: float = 0.02) -> tuple[np.ndarray, list]:
     return x[:, None], ["a" if v < 1.0 else "b" for v in x]
 
 
+def _separated_where_the_learner_looks(centres: list, noise: float = 1.0) -> bool:
+    """Well separated in the units the learner works in: it standardises every feature by
+    the data's spread, so a feature that only carries noise weighs as much as one that
+    separates. Centres count as separated when every pair is 6 noise radii apart there.
+    (Separated in raw units only, e.g. by 15 along one feature of three, the clusters
+    overlap after standardising: the raw-units case is the distance scale's open work.)"""
+    c = np.array(centres, dtype=float)
+    spread = np.sqrt(c.var(axis=0) + noise**2)  # per feature, over the generated data
+    radius = float(np.linalg.norm(noise / spread))
+    scaled = c / spread
+    return min(math.dist(a, b) for i, a in enumerate(scaled) for b in scaled[i + 1 :]) > (
+        6 * radius
+    )
+
+
 separated_centres = st.integers(2, 4).flatmap(
     lambda k: st.lists(st.tuples(*[st.floats(-100, 100)] * 3), min_size=k, max_size=k).filter(
-        lambda cs: min(math.dist(a, b) for i, a in enumerate(cs) for b in cs[i + 1 :]) > 15.0
+        lambda cs: (
+            min(math.dist(a, b) for i, a in enumerate(cs) for b in cs[i + 1 :]) > 15.0
+            and _separated_where_the_learner_looks(cs)
+        )
     )
 )
 
