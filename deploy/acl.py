@@ -17,12 +17,14 @@ The rules, per identity (``S`` is ``flexmlfd/<session>``):
 - every known client may subscribe (and watch liveliness) under ``S/**`` and receive
   what the others publish there;
 - ``robot-<rid>`` may publish only its own keys: ``S/robot/<rid>/{act,status,request,
-  ack,shared/*,comm/*}``, its liveliness token ``S/robot/<rid>``, and answer queries on
-  ``S/robot/<rid>/request`` — never ``demo`` (a robot cannot teach itself or another),
+  ack,edit/ack,shared/*,comm/*}``, its liveliness token ``S/robot/<rid>``, and answer
+  queries on ``S/robot/<rid>/request`` and ``S/robot/<rid>/demos`` — never ``demo`` or
+  ``edit`` (a robot cannot teach itself or another, nor change what it was taught),
   ``obs`` or ``act/done`` (the world's), nor anything of another robot;
 - ``hub-<hid>`` may publish demonstrations and corrections (``S/robot/<rid>/demo`` for
-  the scenario's robots), its teacher telemetry ``S/hub/<hid>/teacher`` and token
-  ``S/hub/<hid>``, and query ``S/robot/*/request``;
+  the scenario's robots), forget and relabel them (``S/robot/<rid>/edit``), its teacher
+  telemetry ``S/hub/<hid>/teacher`` and token ``S/hub/<hid>``, and query
+  ``S/robot/*/request`` and ``S/robot/*/demos`` (``flexmlfd demos`` uses this identity);
 - ``world`` may publish ``S/robot/<rid>/obs``, ``S/robot/<rid>/act/done``,
   ``S/world/clock``, ``S/world/snapshot``, the simulator-only ``S/sim/truth`` and
   ``S/sim/robot/<id>/act_truth``, and its token ``S/world/alive``;
@@ -146,6 +148,7 @@ def access_control(
         _rule("receive everything under the session", "egress", _ALL_MESSAGES, [everything]),
         _rule("subscribe under the session", "ingress", _SUBSCRIBE, [everything]),
         _rule("query pending requests", "ingress", ["query"], [k.all_robots("request")]),
+        _rule("query stored demonstrations", "ingress", ["query"], [k.all_robots("demos")]),
     ]
     policies: list[dict[str, Any]] = [
         {
@@ -158,6 +161,11 @@ def access_control(
             "rules": [rules[2]["id"]],
             "subjects": [*(hub_identity(h) for h in fleet.hub_ids), VIEWER],
         },
+        {
+            "id": "hubs query demonstrations",
+            "rules": [rules[3]["id"]],
+            "subjects": [hub_identity(h) for h in fleet.hub_ids],
+        },
     ]
 
     def grant(who: str, rule_list: list[dict[str, Any]]) -> None:
@@ -166,7 +174,7 @@ def access_control(
 
     for rid in fleet.robot_ids:
         who = robot_identity(rid)
-        own = [k.act(rid), k.status(rid), k.request(rid), k.ack(rid)]
+        own = [k.act(rid), k.status(rid), k.request(rid), k.ack(rid), k.edit_ack(rid)]
         own += [k.all_shared(rid), k.all_comm(rid)]
         grant(
             who,
@@ -174,21 +182,21 @@ def access_control(
                 _rule(f"{who} publishes its own keys", "ingress", ["put"], own),
                 _rule(f"{who} token", "ingress", ["liveliness_token"], [k.robot_token(rid)]),
                 _rule(
-                    f"{who} answers request queries",
+                    f"{who} answers request and demonstration queries",
                     "ingress",
                     ["declare_queryable", "reply"],
-                    [k.request(rid)],
+                    [k.request(rid), k.demos(rid)],
                 ),
             ],
         )
     for hid in fleet.hub_ids:
         who = hub_identity(hid)
-        demos = [k.demo(rid) for rid in fleet.robot_ids]
+        demos = [key for rid in fleet.robot_ids for key in (k.demo(rid), k.edit(rid))]
         grant(
             who,
             [
                 _rule(
-                    f"{who} publishes demonstrations and corrections",
+                    f"{who} publishes demonstrations, corrections and edits",
                     "ingress",
                     ["put"],
                     [*demos, k.teacher(hid)],

@@ -13,6 +13,8 @@ from pathlib import Path
 
 from deploy.acl import add_arguments as add_acl_arguments
 from deploy.acl import run_cli as acl_cli
+from deploy.demos import ACTIONS as DEMO_ACTIONS
+from deploy.demos import add_arguments as add_demos_arguments
 from protocol.errors import FlexmlfdError
 from protocol.runtime import setup_logging, stop_on_signals
 from protocol.scenario import Scenario, load_scenario
@@ -275,7 +277,9 @@ def cmd_check(args: argparse.Namespace) -> int:
 def cmd_demos(args: argparse.Namespace) -> int:
     from deploy.demos import run
 
-    return run(scenario_from_args(args), args)
+    sc = scenario_from_args(args)
+    setup_logging("demos", args.log_level)
+    return run(sc, _network(args, sc), args)
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -426,10 +430,13 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_arguments(p)
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("demos", help="a robot's stored demonstrations: list, check ranges")
-    p.add_argument("action", choices=("list", "check"), help="list them, or check the ranges")
+    p = sub.add_parser(
+        "demos", help="a robot's demonstrations: list, show, forget, relabel, check ranges"
+    )
+    p.add_argument("action", choices=DEMO_ACTIONS, help="what to do (docs/tui.md, Review)")
     _scenario_arguments(p)
-    p.add_argument("--robot", default="all", help="robot id, or all (default)")
+    add_demos_arguments(p)
+    add_session_arguments(p, with_session=False)
     p.set_defaults(func=cmd_demos)
 
     p = sub.add_parser("scale", help="the scalability study: metrics against robot count")

@@ -37,6 +37,9 @@ class KeyKind(StrEnum):
     REQUEST = "request"
     DEMO = "demo"
     ACK = "ack"
+    EDIT = "edit"
+    EDIT_ACK = "edit/ack"
+    DEMOS = "demos"
     SHARED = "shared"
     COMM = "comm"
     HUB_TOKEN = "hub"
@@ -68,6 +71,9 @@ _ROBOT_SUFFIXES = {
     ("request",): KeyKind.REQUEST,
     ("demo",): KeyKind.DEMO,
     ("ack",): KeyKind.ACK,
+    ("edit",): KeyKind.EDIT,
+    ("edit", "ack"): KeyKind.EDIT_ACK,
+    ("demos",): KeyKind.DEMOS,
 }
 
 
@@ -112,6 +118,17 @@ class Keys:
 
     def ack(self, rid: str) -> str:
         return self._robot(rid, "ack")
+
+    def edit(self, rid: str) -> str:
+        """Forget or relabel one of the robot's stored demonstrations (hub → robot)."""
+        return self._robot(rid, "edit")
+
+    def edit_ack(self, rid: str) -> str:
+        return self._robot(rid, "edit/ack")
+
+    def demos(self, rid: str) -> str:
+        """Queryable of the robot's stored demonstrations (``?after=SEQ`` pages on)."""
+        return self._robot(rid, "demos")
 
     def shared(self, rid: str, feature: str) -> str:
         return self._robot(rid, f"shared/{check_id(feature, 'feature name')}")

@@ -38,7 +38,7 @@ from msgspec import Meta, Raw
 from protocol.errors import ProtocolError
 from protocol.validation import JSON, Invalid, Limits, check
 
-PROTOCOL_VERSION = 3  # 3: ground truth on simulator-only keys (GroundTruth, ActionTruth)
+PROTOCOL_VERSION = 4  # 4: answers name the state judged (seen_at); forget and relabel
 MAX_PAYLOAD_BYTES = 1 << 20
 MAX_STR = 256
 MAX_ITEMS = 4096
@@ -54,6 +54,7 @@ Float = Annotated[float, Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
 Str = Annotated[str, Meta(max_length=MAX_STR)]
 Strs = Annotated[tuple[Str, ...], Meta(max_length=MAX_ITEMS)]
 Floats = Annotated[tuple[Float, ...], Meta(max_length=MAX_ITEMS)]
+Ints = Annotated[tuple[int, ...], Meta(max_length=MAX_ITEMS)]
 FloatMap = Annotated[dict[Str, Float], Meta(max_length=MAX_ITEMS)]
 IntMap = Annotated[dict[Str, int], Meta(max_length=MAX_ITEMS)]
 
@@ -581,6 +582,60 @@ class DemoAck(Message):
     action: Str
     state: Floats
     n_demos: int
+
+
+class DemoEdit(Message):
+    """Hub → robot: forget one stored demonstration (``op`` "forget") or give it another
+    action (``op`` "relabel", ``action`` the new one; "" for a forget).
+
+    The robot applies it in one SQLite transaction, keeps the old row as history, refits,
+    and acknowledges after the commit (EditAck). Sending the same ``edit_id`` again is
+    answered with the same acknowledgement and changes nothing.
+    """
+
+    TYPE: ClassVar[str] = "edit"
+    edit_id: Str
+    op: Str
+    demo_id: Str
+    action: Str
+
+
+class EditAck(Message):
+    """Robot → hub: an edit is committed (``applied``) or refused (``error`` says why);
+    ``action`` is the demonstration's action now, ``n_demos`` how many it learns from."""
+
+    TYPE: ClassVar[str] = "edit_ack"
+    edit_id: Str
+    op: Str
+    demo_id: Str
+    applied: bool
+    error: Str
+    action: Str
+    n_demos: int
+
+
+class DemoList(Message):
+    """Robot → querier of ``robot/<rid>/demos?after=SEQ``: one page of its stored
+    demonstrations in store order, forgotten ones included (history), as columns.
+
+    ``seq`` is the row number the CLI and the TUI show (#N); ``state`` holds
+    ``len(features)`` values per demonstration, row after row; ``teacher`` is the sender
+    that gave it (a hub, or the group member it was pooled from); ``edited`` is "" or
+    what changed it ("forgotten", "relabelled from <action>"); ``more`` says that a page
+    after ``seq[-1]`` follows.
+    """
+
+    TYPE: ClassVar[str] = "demo_list"
+    features: Strs
+    seq: Ints
+    demo_id: Strs
+    kind: Strs
+    action: Strs
+    teacher: Strs
+    sim_time: Floats
+    state: Floats
+    edited: Strs
+    more: bool
 
 
 class PooledDemo(Message):

@@ -321,8 +321,9 @@ class MemoryTransport(Transport):
 
     def get(self, selector: str, timeout: float) -> list[tuple[str, bytes]]:
         out: list[tuple[str, bytes]] = []
+        keyexpr = selector.partition("?")[0]  # the parameters are the handler's
         for expr, handler in list(self.bus.queryables):
-            if _intersects(expr, selector):
+            if _intersects(expr, keyexpr):
                 out.extend(handler(selector))
         return out
 

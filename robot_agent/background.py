@@ -143,6 +143,16 @@ class BackgroundLearner:
         self._install(generation, learner, None)
         return generation
 
+    def clear(self) -> None:
+        """No policy any more (every demonstration was forgotten): decisions ask, as
+        before the first fit; a fit still running is superseded."""
+        with self._cond:
+            self._issued += 1
+            self._pending = None
+            self._state = (self._issued, None)
+            self._processed = max(self._processed, self._issued)
+            self._cond.notify_all()
+
     def _install(
         self, generation: int, learner: CBALearner | None, error: BaseException | None
     ) -> None:

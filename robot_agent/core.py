@@ -24,11 +24,15 @@ from protocol.clock import SimClock
 from protocol.errors import StoreError
 from protocol.keys import KeyKind, Keys
 from protocol.messages import (
+    MAX_ITEMS,
     ActionCommand,
     ActionDone,
     CommMessage,
     DemoAck,
+    DemoEdit,
+    DemoList,
     Demonstration,
+    EditAck,
     Envelope,
     Message,
     Observation,
@@ -36,6 +40,7 @@ from protocol.messages import (
     SharedUpdate,
     Status,
     clip,
+    encode,
 )
 from protocol.scenario import LearningSpec, RobotSpec, StopSpec
 from protocol.transport import Closeable, Transport
@@ -45,7 +50,7 @@ from robot_agent.pooling import GroupPool
 from robot_agent.progress import LearningProgress, StartGate
 from robot_agent.requests import OpenRequest, RequestLifecycle
 from robot_agent.state import StateAssembler
-from robot_agent.store import DemoStore
+from robot_agent.store import DemoStore, read_history
 
 log = logging.getLogger(__name__)
 
@@ -153,6 +158,7 @@ class RobotAgent:
             KeyKind.OBS: (Observation, self._from_world, self._on_observation),
             KeyKind.ACT_DONE: (ActionDone, self._from_world, self._on_action_done),
             KeyKind.DEMO: (Demonstration, self._from_a_hub, self._on_demonstration),
+            KeyKind.EDIT: (DemoEdit, self._from_a_hub, self._on_edit),
         }
         self._restore()
         self._handles: list[Closeable] = []
@@ -160,6 +166,13 @@ class RobotAgent:
     # -- start-up ---------------------------------------------------------------------------
     def _restore(self) -> None:
         """Reload every stored demonstration and fit synchronously: same policy as before."""
+        demos = self._load()
+        if demos:
+            self.learner.fit_now(np.array(self.X), self.y)
+            log.info("robot %s restored %d demonstrations", self.rid, len(demos))
+
+    def _load(self) -> list:
+        """The dataset from the store: what it learns from, its counts, its pool."""
         demos = self.store.all()
         self.X = [np.asarray(d.state, dtype=float) for d in demos]
         self.y = [d.action for d in demos]
@@ -168,12 +181,11 @@ class RobotAgent:
         self.n_corrections = counts["correction"]
         if self.pool is not None:
             self.pool.received = counts.get("pooled", 0)
+            self.pool.clear()
             for d in demos:
                 if d.kind != "pooled":
                     self.pool.remember(d.demo_id, d.kind, d.action, d.state, self.now)
-        if demos:
-            self.learner.fit_now(np.array(self.X), self.y)
-            log.info("robot %s restored %d demonstrations", self.rid, len(demos))
+        return demos
 
     def attach(self) -> None:
         """Subscribe to this robot's keys and declare its presence."""
@@ -181,6 +193,7 @@ class RobotAgent:
         self._handles = [
             self.transport.declare_queryable(k.request(r), self.requests.answer_query),
             self.transport.declare_token(k.robot_token(r)),
+            self.transport.declare_queryable(k.demos(r), self.answer_demos_query),
         ]
         if self.pool is not None:
             self._handles.append(
@@ -199,7 +212,7 @@ class RobotAgent:
             mates = [key for m in self.teammates for key in (k.all_shared(m), k.all_comm(m))]
         group = [k.group_demos(self.group)] if self.group else []
         held = [k.status(m) for m in self.predecessors]
-        return [k.obs(r), k.act_done(r), k.demo(r), *mates, *group, *held]
+        return [k.obs(r), k.act_done(r), k.demo(r), k.edit(r), *mates, *group, *held]
 
     def fetch_pool(self, timeout: float = 2.0) -> int:
         """A late joiner asks every group member for the demonstrations it pooled;
@@ -348,7 +361,7 @@ class RobotAgent:
         if not self.pool.accept(key, env.sender, d, self.rejections):
             return False
         try:
-            new = self.store.add(d.demo_id, "pooled", d.action, d.state, self.now, 0)
+            new = self.store.add(d.demo_id, "pooled", d.action, d.state, self.now, 0, d.origin)
         except StoreError as exc:
             log.error("robot %s: %s", self.rid, exc)
             return False
@@ -562,22 +575,26 @@ class RobotAgent:
 
     # -- demonstrations ---------------------------------------------------------------------
     def _on_demonstration(self, env: Envelope) -> None:
-        sent_at, demo = env.time, env.body
+        demo = env.body
         assert isinstance(demo, Demonstration)
         if demo.action not in self.actions:
             self._ack(demo, False, f"unknown action {demo.action!r}", ())
             return
         if demo.kind == "request":
-            self._on_requested_demo(sent_at, demo)
+            self._on_requested_demo(env)
         elif demo.kind == "correction":
-            self._on_correction(demo)
+            self._on_correction(demo, env.sender)
         else:
             self._ack(demo, False, f"unknown demonstration kind {demo.kind!r}", ())
 
-    def _store(self, demo: Demonstration, state: tuple[float, ...], decision_id: int) -> bool:
+    def _store(
+        self, demo: Demonstration, state: tuple[float, ...], decision_id: int, sender: str
+    ) -> bool:
         """Store durably, then learn; False (and a refusal ack) if the store failed."""
         try:
-            new = self.store.add(demo.demo_id, demo.kind, demo.action, state, self.now, decision_id)
+            new = self.store.add(
+                demo.demo_id, demo.kind, demo.action, state, self.now, decision_id, sender
+            )
         except StoreError as exc:
             log.error("robot %s: %s", self.rid, exc)
             self._ack(demo, False, str(exc), state)
@@ -598,7 +615,9 @@ class RobotAgent:
         self._ack(demo, True, "", state)
         return new
 
-    def _on_requested_demo(self, sent_at: float, demo: Demonstration) -> None:
+    def _on_requested_demo(self, env: Envelope) -> None:
+        sent_at, demo = env.time, env.body
+        assert isinstance(demo, Demonstration)
         if demo.demo_id in self.store:  # a resend: acknowledge again, nothing else
             self._ack(demo, True, "", ())
             return
@@ -613,7 +632,7 @@ class RobotAgent:
         if labelled is None:
             self._ack(demo, False, f"the state at t={seen:g} is no longer known", ())
             return
-        if self._store(demo, labelled, self._decision_seq + 1):
+        if self._store(demo, labelled, self._decision_seq + 1, env.sender):
             self._close_request("answered")
             if self._moved_since(labelled):
                 # stored as given, but not executed blindly: the robot decides afresh on
@@ -636,12 +655,12 @@ class RobotAgent:
             for name, before, after in zip(self.features, labelled, now, strict=True)
         )
 
-    def _on_correction(self, demo: Demonstration) -> None:
+    def _on_correction(self, demo: Demonstration, sender: str) -> None:
         record = self.history.get(demo.decision_id)
         if record is None or record.mode != "autonomous":
             self._ack(demo, False, f"no autonomous decision {demo.decision_id} to correct", ())
             return
-        if self._store(demo, record.state, record.decision_id):
+        if self._store(demo, record.state, record.decision_id, sender):
             self.progress.corrected(record.episode, self.episode)
             self.publish_status()
 
@@ -651,6 +670,61 @@ class RobotAgent:
             self.refusals.refuse(f"demonstration {clip(demo.demo_id, 64)}", error)
         ack = DemoAck(demo.demo_id, demo.kind, stored, error, demo.action, state, len(self.y))
         self.out.send(self.keys.ack(self.rid), ack)
+
+    # -- review and repair -------------------------------------------------------------------
+    def _on_edit(self, env: Envelope) -> None:
+        """Forget or relabel a stored demonstration: commit, refit, then acknowledge."""
+        edit = env.body
+        assert isinstance(edit, DemoEdit)
+        if edit.op == "relabel" and edit.action not in self.actions:
+            self._edit_ack(edit, False, f"unknown action {edit.action!r}", "")
+            return
+        try:
+            result = self.store.edit(
+                edit.edit_id, edit.op, edit.demo_id, edit.action, self.now, env.sender
+            )
+        except StoreError as exc:
+            log.error("robot %s: %s", self.rid, exc)
+            self._edit_ack(edit, False, str(exc), "")
+            return
+        if result.new:
+            log.info("robot %s: %s %s (edit %s)", self.rid, edit.op, edit.demo_id, edit.edit_id)
+            self._load()
+            if self.y:
+                self._awaited_policy = self.learner.submit(np.array(self.X), list(self.y))
+                self._awaited_since = _time.monotonic()
+            else:
+                self.learner.clear()
+            self.publish_status()
+        self._edit_ack(edit, result.applied, result.error, result.action)
+
+    def _edit_ack(self, edit: DemoEdit, applied: bool, error: str, action: str) -> None:
+        error = clip(error)
+        if not applied:
+            self.refusals.refuse(f"edit {clip(edit.edit_id, 64)}", error)
+        ack = EditAck(edit.edit_id, edit.op, edit.demo_id, applied, error, action, len(self.y))
+        self.out.send(self.keys.edit_ack(self.rid), ack)
+
+    def answer_demos_query(self, selector: str) -> list[tuple[str, bytes]]:
+        """One page of the stored demonstrations (``?after=SEQ``), read on a connection of
+        its own (this runs on zenoh's thread while the core writes)."""
+        after = _selector_int(selector, "after")
+        limit = max(1, MAX_ITEMS // max(1, len(self.features)))
+        rows = read_history(self.store.path, after, limit + 1)
+        page, more = rows[:limit], len(rows) > limit
+        msg = DemoList(
+            features=self.features,
+            seq=tuple(d.seq for d in page),
+            demo_id=tuple(d.demo_id for d in page),
+            kind=tuple(d.kind for d in page),
+            action=tuple(d.action for d in page),
+            teacher=tuple(d.teacher for d in page),
+            sim_time=tuple(d.sim_time for d in page),
+            state=tuple(v for d in page for v in d.state),
+            edited=tuple(d.edited for d in page),
+            more=more,
+        )
+        return [(self.keys.demos(self.rid), encode(msg, self.rid, 0, self.now))]
 
     # -- telemetry --------------------------------------------------------------------------
     def _maybe_heartbeat(self) -> None:
@@ -691,6 +765,17 @@ class RobotAgent:
         for h in self._handles:
             h.close()
         self._handles = []
+
+
+def _selector_int(selector: str, name: str) -> int:
+    """A non-negative integer parameter of a zenoh selector (``key?name=3``); 0 if absent
+    or not one."""
+    _, _, params = selector.partition("?")
+    for part in params.split(";"):
+        key, _, value = part.partition("=")
+        if key == name and value.isdigit():
+            return int(value)
+    return 0
 
 
 def _finite(x: float) -> float:

@@ -30,22 +30,29 @@ class GroupPool:
         self.features = features
         self.actions = actions
         self.received = 0  # pooled demonstrations of other members, stored
-        self._payloads: list[bytes] = []  # own demonstrations, for pool queries
+        self._payloads: dict[str, bytes] = {}  # own demonstrations, for pool queries
 
     def remember(
         self, demo_id: str, kind: str, action: str, state: tuple[float, ...], now: float
     ) -> PooledDemo:
         """Keep one of this robot's own demonstrations for the pool; returns the message."""
         msg = PooledDemo(demo_id, self.rid, kind, action, self.features, tuple(state))
-        self._payloads.append(encode(msg, self.rid, 0, now))
+        self._payloads[demo_id] = encode(msg, self.rid, 0, now)
         return msg
+
+    def clear(self) -> None:
+        """Forget what was kept for pool queries (the store is reloaded after an edit).
+
+        An edit reaches this robot's store only: members that pooled the demonstration
+        before keep their copy (docs/method.md §12)."""
+        self._payloads = {}
 
     def publish(self, msg: PooledDemo) -> None:
         self.out.send(self.keys.group_demos(self.group), msg)
 
     def answer_query(self, _selector: str) -> list[tuple[str, bytes]]:
         key = self.keys.group_pool(self.group, self.rid)
-        return [(key, p) for p in list(self._payloads)]  # a copy: zenoh's thread
+        return [(key, p) for p in list(self._payloads.values())]  # a copy: zenoh's thread
 
     def fetch(self, transport: Transport, timeout: float) -> list[tuple[str, bytes]]:
         """A late joiner asks every member for the demonstrations it pooled."""

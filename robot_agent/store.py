@@ -3,6 +3,13 @@
 A demonstration is committed (``synchronous=FULL``) before the robot acknowledges it, so
 an acknowledged demonstration survives a SIGKILL or power loss. Adding the same
 ``demo_id`` twice is a no-op (the hub may resend when an acknowledgement is lost).
+
+Forgetting and relabelling (:meth:`DemoStore.edit`) keep history: a forgotten row stays,
+marked with the edit that forgot it; a relabel rewrites the row's action and records the
+old one in ``edits``. Each edit is one transaction (the edit's row and the change to the
+demonstration commit together or not at all), and applying the same ``edit_id`` twice
+changes nothing. :meth:`DemoStore.all` is what the robot learns from: the rows not
+forgotten, with their current actions.
 """
 
 from __future__ import annotations
@@ -17,7 +24,8 @@ import numpy as np
 
 from protocol.errors import StoreError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3  # 3: who gave each demonstration, forgotten rows, the edits table
+EDIT_OPS = ("forget", "relabel")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -29,9 +37,28 @@ CREATE TABLE IF NOT EXISTS demos (
     state TEXT NOT NULL,
     sim_time REAL NOT NULL,
     wall_time REAL NOT NULL,
-    decision_id INTEGER NOT NULL
+    decision_id INTEGER NOT NULL,
+    teacher TEXT NOT NULL DEFAULT '',
+    forgotten_by TEXT
+);
+CREATE TABLE IF NOT EXISTS edits (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    edit_id TEXT NOT NULL UNIQUE,
+    op TEXT NOT NULL CHECK (op IN ('forget', 'relabel')),
+    demo_id TEXT NOT NULL REFERENCES demos (demo_id),
+    old_action TEXT NOT NULL,
+    new_action TEXT NOT NULL,
+    sim_time REAL NOT NULL,
+    wall_time REAL NOT NULL,
+    sender TEXT NOT NULL
 );
 """
+
+# schema 2 had neither the teacher nor the forgotten mark; its rows are kept as they are
+_FROM_SCHEMA_2 = (
+    "ALTER TABLE demos ADD COLUMN teacher TEXT NOT NULL DEFAULT ''",
+    "ALTER TABLE demos ADD COLUMN forgotten_by TEXT",
+)
 
 
 @dataclass(frozen=True)
@@ -42,6 +69,20 @@ class StoredDemo:
     state: tuple[float, ...]
     sim_time: float
     decision_id: int
+    seq: int = 0
+    teacher: str = ""
+    edited: str = ""  # "", "forgotten" or "relabelled from <action>"
+
+
+@dataclass(frozen=True)
+class EditResult:
+    """What :meth:`DemoStore.edit` did: ``applied`` now or before (same ``edit_id``), or
+    refused with ``error``; ``action`` is the demonstration's action after it."""
+
+    applied: bool
+    new: bool
+    error: str
+    action: str
 
 
 class DemoStore:
@@ -54,10 +95,25 @@ class DemoStore:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
+            self._migrate()
             self._db.executescript(_SCHEMA)
             self._check_meta(features)
         except sqlite3.Error as exc:
             raise StoreError(f"cannot open demonstration store {self.path}: {exc}") from exc
+
+    def _migrate(self) -> None:
+        """Bring a schema-2 store to schema 3 in place (one transaction)."""
+        tables = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master")}
+        if "meta" not in tables:
+            return
+        row = self._db.execute("SELECT value FROM meta WHERE key = 'schema'").fetchone()
+        if row is None or row[0] != "2":
+            return
+        self._db.execute("BEGIN IMMEDIATE")
+        for statement in _FROM_SCHEMA_2:
+            self._db.execute(statement)
+        self._db.execute("UPDATE meta SET value = ? WHERE key = 'schema'", (str(SCHEMA_VERSION),))
+        self._db.execute("COMMIT")
 
     def _check_meta(self, features: tuple[str, ...]) -> None:
         rows = dict(self._db.execute("SELECT key, value FROM meta").fetchall())
@@ -80,12 +136,14 @@ class DemoStore:
         state: np.ndarray | tuple[float, ...],
         sim_time: float,
         decision_id: int,
+        teacher: str = "",
     ) -> bool:
-        """Store durably; True if new, False if ``demo_id`` was already stored."""
+        """Store durably; True if new, False if ``demo_id`` was already stored (also when
+        it was forgotten since: a resend never brings a forgotten demonstration back)."""
         try:
             cur = self._db.execute(
                 "INSERT OR IGNORE INTO demos (demo_id, kind, action, state, sim_time, wall_time,"
-                " decision_id) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                " decision_id, teacher) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     demo_id,
                     kind,
@@ -94,6 +152,7 @@ class DemoStore:
                     sim_time,
                     time.time(),
                     decision_id,
+                    teacher,
                 ),
             )
         except sqlite3.Error as exc:
@@ -119,15 +178,97 @@ class DemoStore:
         row = self._db.execute("SELECT 1 FROM demos WHERE demo_id = ?", (demo_id,)).fetchone()
         return row is not None
 
+    def edit(
+        self, edit_id: str, op: str, demo_id: str, action: str, sim_time: float, sender: str
+    ) -> EditResult:
+        """Forget or relabel one demonstration, durably, in one transaction."""
+        try:
+            done = self._db.execute(
+                "SELECT op, demo_id, new_action FROM edits WHERE edit_id = ?", (edit_id,)
+            ).fetchone()
+            if done is not None:
+                if (done[0], done[1]) != (op, demo_id):
+                    return EditResult(False, False, f"edit {edit_id} was {done[0]} {done[1]}", "")
+                return EditResult(True, False, "", done[2])
+            if op not in EDIT_OPS:
+                return EditResult(False, False, f"unknown edit {op!r}", "")
+            row = self._db.execute(
+                "SELECT action, forgotten_by FROM demos WHERE demo_id = ?", (demo_id,)
+            ).fetchone()
+            if row is None:
+                return EditResult(False, False, f"no demonstration {demo_id}", "")
+            old, forgotten_by = row
+            if forgotten_by is not None:
+                return EditResult(False, False, f"demonstration {demo_id} is forgotten", old)
+            if op == "relabel" and action == old:
+                return EditResult(False, False, f"demonstration {demo_id} is {old} already", old)
+            new = old if op == "forget" else action
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                self._db.execute(
+                    "INSERT INTO edits (edit_id, op, demo_id, old_action, new_action, sim_time,"
+                    " wall_time, sender) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                    (edit_id, op, demo_id, old, new, sim_time, time.time(), sender),
+                )
+                if op == "forget":
+                    self._db.execute(
+                        "UPDATE demos SET forgotten_by = ? WHERE demo_id = ?", (edit_id, demo_id)
+                    )
+                else:
+                    self._db.execute(
+                        "UPDATE demos SET action = ? WHERE demo_id = ?", (new, demo_id)
+                    )
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot {op} demonstration {demo_id}: {exc}") from exc
+        return EditResult(True, True, "", new)
+
     def all(self) -> list[StoredDemo]:
-        rows = self._db.execute(
-            "SELECT demo_id, kind, action, state, sim_time, decision_id FROM demos ORDER BY seq"
-        ).fetchall()
-        return [StoredDemo(r[0], r[1], r[2], tuple(json.loads(r[3])), r[4], r[5]) for r in rows]
+        """The demonstrations the robot learns from: not forgotten, current actions."""
+        return [d for d in self.history() if d.edited != "forgotten"]
+
+    def history(self, after: int = 0, limit: int = -1) -> list[StoredDemo]:
+        """Every stored demonstration, forgotten ones too, with what edited it."""
+        return _history(self._db, after, limit)
 
     def counts(self) -> dict[str, int]:
-        rows = self._db.execute("SELECT kind, COUNT(*) FROM demos GROUP BY kind").fetchall()
+        rows = self._db.execute(
+            "SELECT kind, COUNT(*) FROM demos WHERE forgotten_by IS NULL GROUP BY kind"
+        ).fetchall()
         return {"request": 0, "correction": 0, **dict(rows)}
 
     def close(self) -> None:
         self._db.close()
+
+
+def _history(db: sqlite3.Connection, after: int, limit: int) -> list[StoredDemo]:
+    rows = db.execute(
+        "SELECT d.seq, demo_id, kind, action, state, d.sim_time, decision_id, teacher,"
+        " forgotten_by IS NOT NULL, (SELECT old_action FROM edits e WHERE e.demo_id ="
+        " d.demo_id AND e.op = 'relabel' ORDER BY e.seq LIMIT 1)"
+        " FROM demos d WHERE d.seq > ? ORDER BY d.seq LIMIT ?",
+        (after, limit),
+    ).fetchall()
+    out = []
+    for r in rows:
+        edited = "forgotten" if r[8] else (f"relabelled from {r[9]}" if r[9] else "")
+        out.append(
+            StoredDemo(r[1], r[2], r[3], tuple(json.loads(r[4])), r[5], r[6], r[0], r[7], edited)
+        )
+    return out
+
+
+def read_history(path: str | Path, after: int = 0, limit: int = -1) -> list[StoredDemo]:
+    """Read a store's history on a connection of its own, read-only: safe from another
+    thread than the robot's (its queryable) or another process, while the robot writes."""
+    try:
+        db = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True, check_same_thread=False)
+        try:
+            return _history(db, after, limit)
+        finally:
+            db.close()
+    except sqlite3.Error as exc:
+        raise StoreError(f"cannot read demonstration store {path}: {exc}") from exc

@@ -25,6 +25,7 @@ from protocol.messages import (
     Clock,
     DemoAck,
     Demonstration,
+    EditAck,
     GroundTruth,
     Message,
     Request,
@@ -37,6 +38,7 @@ from protocol.scenario import Scenario
 from protocol.transport import Closeable, Transport
 from teacher_hub.evaluation import Evaluation
 from teacher_hub.oracles import Oracle
+from teacher_hub.repair import EditTracker, new_edit
 from teacher_hub.selection import PendingRequest, Selection
 from teacher_hub.views import Phase, RobotView
 
@@ -99,6 +101,7 @@ class HubCore:
         # as of then (the world sends truth and observations in the same steps)
         self.truth_at: dict[str, float] = {}
         self.unacked: dict[str, Demonstration] = {}
+        self.edits = EditTracker(self.out, self.keys)
         self._demo_seq = itertools.count(1)
         self._demo_prefix = f"{hub_id}-{uuid.uuid4().hex[:8]}"
         # metrics
@@ -117,6 +120,7 @@ class HubCore:
             KeyKind.REQUEST: (Request, False, self._on_request),
             KeyKind.STATUS: (Status, False, self._on_status),
             KeyKind.ACK: (DemoAck, False, self._on_ack),
+            KeyKind.EDIT_ACK: (EditAck, False, self._on_edit_ack),
             KeyKind.ACT_DONE: (ActionDone, True, self.evaluation.on_action_done),
             KeyKind.ACT_TRUTH: (ActionTruth, True, self.evaluation.on_action_truth),
         }
@@ -133,7 +137,7 @@ class HubCore:
     # -- wiring -----------------------------------------------------------------------------
     def subscriptions(self) -> list[str]:
         k = self.keys
-        return [k.all_robots(s) for s in ("request", "status", "act/done", "ack")] + [
+        return [k.all_robots(s) for s in ("request", "status", "act/done", "ack", "edit/ack")] + [
             k.clock,
             k.snapshot,
             k.ground_truth,
@@ -248,6 +252,7 @@ class HubCore:
             self._queue_changed_at = self.now
         self.episode = clock.episode
         self.evaluation.on_clock(self.now, clock.episode)
+        self.edits.resend_due()
         if self.teacher is not None and self.phase != Phase.DONE:
             self.teacher.tick(self)
         if self.now >= self._next_teacher_status or (
@@ -325,6 +330,17 @@ class HubCore:
         else:
             view.corrections += 1
 
+    def _on_edit_ack(self, view: RobotView, ack: EditAck) -> None:
+        if not self.edits.acknowledged(view.robot_id, ack):
+            return
+        if ack.applied:
+            log.info("robot %s: %s of %s applied", view.robot_id, ack.op, ack.demo_id)
+        else:
+            log.warning(
+                "robot %s refused to %s %s: %s", view.robot_id, ack.op, ack.demo_id, ack.error
+            )
+        self._record(f"edit/{ack.op}", view.robot_id, demo_id=ack.demo_id, applied=ack.applied)
+
     # -- queue ------------------------------------------------------------------------------
     def _set_pending(self, rid: str, req: PendingRequest) -> None:
         self._account_queue()
@@ -375,6 +391,19 @@ class HubCore:
         self._send(
             robot_id, Demonstration(self._new_demo_id(), "correction", action, 0, decision_id)
         )
+
+    def forget(self, robot_id: str, demo_id: str) -> str:
+        """Ask a robot to forget one stored demonstration; returns the edit's id (its
+        result lands in ``edits.results`` once the robot acknowledges)."""
+        edit = new_edit("forget", demo_id, prefix=self._demo_prefix)
+        self.edits.send(robot_id, edit)
+        return edit.edit_id
+
+    def relabel(self, robot_id: str, demo_id: str, action: str) -> str:
+        """Ask a robot to give one stored demonstration another action."""
+        edit = new_edit("relabel", demo_id, action, prefix=self._demo_prefix)
+        self.edits.send(robot_id, edit)
+        return edit.edit_id
 
     def _send(self, robot_id: str, demo: Demonstration) -> None:
         self.unacked[demo.demo_id] = demo

@@ -127,6 +127,9 @@ UNAUTHORISED = [
     ("robot-A", "robot/B/act"),
     ("robot-A", "robot/A/demo"),  # teaching itself
     ("robot-A", "robot/B/demo"),  # teaching another robot
+    ("robot-A", "robot/A/edit"),  # changing what it was taught
+    ("robot-B", "robot/A/edit/ack"),
+    ("world", "robot/A/edit"),
     ("robot-A", "robot/A/obs"),  # faking its own sensors
     ("robot-A", "robot/A/act/done"),
     ("robot-A", "world/clock"),
@@ -145,6 +148,7 @@ AUTHORISED = [
     ("robot-A", "robot/A/act"),
     ("robot-A", "robot/A/request"),
     ("robot-A", "robot/A/ack"),
+    ("robot-A", "robot/A/edit/ack"),
     ("robot-A", "robot/A/shared/Holding"),
     ("robot-A", "robot/A/comm/Ask"),
     ("robot-A", "robot/A/status"),
@@ -155,6 +159,7 @@ AUTHORISED = [
     ("world", "world/clock"),
     ("hub-hub", "robot/A/demo"),  # demonstrations and corrections go on demo
     ("hub-hub", "robot/B/demo"),
+    ("hub-hub", "robot/A/edit"),  # forget and relabel
     ("hub-hub", "hub/hub/teacher"),
 ]
 N = 3  # puts per case
@@ -370,12 +375,15 @@ def test_acl_is_derived_from_the_fleet():
                     for m in rule["messages"]:
                         granted.setdefault(subject, set()).update((m, k) for k in rule["key_exprs"])
     puts = {who: {k for m, k in g if m == "put"} for who, g in granted.items()}
-    demos = {f"flexmlfd/s1/robot/{r}/demo" for r in "ABC"}
+    demos = {f"flexmlfd/s1/robot/{r}/{k}" for r in "ABC" for k in ("demo", "edit")}
     for who, keys in puts.items():
         if who.startswith("hub-"):
             assert demos <= keys, who
         else:
-            assert not keys & demos, f"{who} may publish demonstrations"
+            assert not keys & demos, f"{who} may publish demonstrations or edit them"
+    queries = {who: {k for m, k in g if m == "query"} for who, g in granted.items()}
+    assert all("flexmlfd/s1/robot/*/demos" in queries[h] for h in ("hub-hub", "hub-h2"))
+    assert "flexmlfd/s1/robot/*/demos" not in queries.get("viewer", set())
     for rid in "ABC":
         own = puts[f"robot-{rid}"]
         assert own and all(k.startswith(f"flexmlfd/s1/robot/{rid}/") for k in own)

@@ -185,7 +185,8 @@ def test_demos_check_lists_stored_rows_outside_the_declared_ranges(tmp_path, cap
     out = capsys.readouterr().out
     assert "A #2 request SortLeft" in out and "OUT OF RANGE: R=1e+300" in out
     assert "A #1" not in out and "1 stored demonstration(s) outside" in out
-    assert main(["demos", "list", scenario, "--data-dir", str(tmp_path), "--robot", "A"]) == 0
+    argv = ["demos", "list", scenario, "--data-dir", str(tmp_path), "--robot", "A", "--offline"]
+    assert main(argv) == 0
     assert "A #1 request Wait" in capsys.readouterr().out
 
 

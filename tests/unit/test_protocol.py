@@ -20,6 +20,9 @@ from protocol.messages import (
     Clock,
     CommMessage,
     DemoAck,
+    DemoEdit,
+    DemoList,
+    EditAck,
     Demonstration,
     GroundTruth,
     Observation,
@@ -72,6 +75,20 @@ EXAMPLES = [
     SharedUpdate("Empty", 1.0),
     CommMessage("SendEmpty", {"Empty": 0.0}, 1),
     PooledDemo("hub-x-2", "r03", "request", "Forward", ("d1", "a1"), (812.0, 0.1)),
+    DemoEdit("hub-x-e1", "relabel", "hub-x-1", "Wait"),
+    EditAck("hub-x-e1", "relabel", "hub-x-1", True, "", "Wait", 11),
+    DemoList(
+        ("R", "G"),
+        (1, 2),
+        ("hub-x-1", "hub-x-2"),
+        ("request", "correction"),
+        ("SortLeft", "Wait"),
+        ("hub", "hub"),
+        (3.5, 9.0),
+        (200.0, 10.0, 0.0, 0.0),
+        ("", "relabelled from SortLeft"),
+        False,
+    ),
 ]
 
 
