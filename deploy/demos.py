@@ -147,21 +147,28 @@ def _live(
     with ZenohTransport(network) as transport:
         out = Outbox(transport, CLI_SENDER, lambda: -1.0)
         for rid in robots:
-            try:
-                rows = fetch_demos(transport, keys, rid, args.timeout)
-            except RepairError as exc:
-                raise RepairError(
-                    f"{exc}; is it running? --offline reads a stopped robot's store"
-                ) from None
+            by_number = args.demo.removeprefix("#").isdigit()
+            if args.action in ("list", "show") or by_number:
+                try:
+                    rows = fetch_demos(transport, keys, rid, args.timeout)
+                except RepairError as exc:
+                    raise RepairError(
+                        f"{exc}; is it running? --offline reads a stopped robot's store"
+                    ) from None
             if args.action in ("list", "show"):
                 _print(rid, rows if args.action == "list" else [_find(rows, rid, args.demo)], args)
                 continue
-            target = _find(rows, rid, args.demo)
-            edit = new_edit(args.action, target.demo_id, args.to or "", prefix=CLI_SENDER)
+            # by number: the listing says which demonstration; by id: the robot checks it
+            if by_number:
+                row = _find(rows, rid, args.demo)
+                target, label = row.demo_id, f"#{row.seq}"
+            else:
+                target, label = args.demo, args.demo
+            edit = new_edit(args.action, target, args.to or "", prefix=CLI_SENDER)
             ack = apply_edit(transport, out, keys, rid, edit, args.timeout)
             if not ack.applied:
                 raise RepairError(f"robot {rid} refused: {ack.error}")
-            print(f"{rid} #{target.seq}: {_done(args)}; robot {rid} learns from {ack.n_demos}")
+            print(f"{rid} {label}: {_done(args)}; robot {rid} learns from {ack.n_demos}")
     return 0
 
 

@@ -32,9 +32,11 @@ from textual.containers import Horizontal
 from textual.screen import ModalScreen
 from textual.widgets import Footer, Static
 
+from protocol.errors import FlexmlfdError
 from teacher_hub.core import HubCore
 from teacher_hub.node import HubConfig, HubRuntime
 from teacher_hub.oracles import consult
+from teacher_hub.repair import DemoRecord, fetch_demos
 from teacher_hub.selection import PendingRequest, Selection, get_selection
 from teacher_hub.views import AutonomousAction, Phase, RobotView
 
@@ -164,8 +166,12 @@ HELP = """\
   [b]?[/b]               this help
   [b]q[/b]               quit: write the session summary; robots keep waiting
 
-Requests can be answered in any order. The demonstration is recorded with the robot's
-[i]newest[/i] state. A key that does not apply shows a message and does nothing.
+  [b]d[/b]               the selected robot's demonstrations: review, forget, relabel
+
+Requests can be answered in any order. An answer labels the state the request shows
+(the robot's state when it asked); if the robot's state has changed since, a red
+⚠ changed line says so, and the robot stores the label without executing it.
+A key that does not apply shows a message and does nothing.
 
 [dim]Esc, q or ? closes this help.[/dim]"""
 
@@ -229,6 +235,7 @@ class TeacherApp(App[dict]):
         Binding("right,l", "correction_target(1)", "later action", show=False),
         Binding("p", "pause", "pause/resume"),
         Binding("o", "hints", "oracle"),
+        Binding("d", "demos", "demonstrations"),
         Binding("q", "quit_hub", "quit"),
         Binding("ctrl+c", "quit_hub", "quit", show=False, priority=True),
         *(Binding(str(k), f"action_key({k})", show=False) for k in range(10)),
@@ -529,6 +536,9 @@ class TeacherApp(App[dict]):
     def action_help(self) -> None:
         self.push_screen(HelpScreen())
 
+    def action_demos(self) -> None:
+        self.push_screen(DemosScreen(self, self.selected))
+
     def action_quit_hub(self) -> None:
         self.exit(self.hub.summary())
 
@@ -560,6 +570,21 @@ class TeacherApp(App[dict]):
                 f"{where}): press the right action's key · ← → another · Esc cancels\n",
                 style="bold reverse magenta",
             )
+            decided_on = self.hub.robots[rid].decision_states.get(target.decision_id)
+            state = (
+                "  ".join(f"{k} = {_plain(v)}" for k, v in decided_on.items())
+                if decided_on
+                else "not known"
+            )
+            t.append(f"it decided {target.action} on: {state}", style="magenta")
+            verdict = self.teacher.verdicts.get((rid, target.decision_id))
+            if self.hints and verdict is not None and verdict.right_action:
+                ok = verdict.right_action == target.action
+                t.append(
+                    "  · oracle: right" if ok else f"  · oracle: {verdict.right_action}",
+                    style="green" if ok else "bold red",
+                )
+            t.append("\n")
         if self.messages:
             severity, text = self.messages[-1]
             style = {"warning": "bold yellow", "error": "bold red"}.get(severity, "")
@@ -765,6 +790,174 @@ class TeacherApp(App[dict]):
         if s["unacknowledged"]:
             t.append(f" · unacknowledged {s['unacknowledged']}")
         return t
+
+
+class DemosScreen(ModalScreen[None]):
+    """One robot's stored demonstrations, listed from the robot itself (its ``demos``
+    queryable, on a worker thread): review them, forget one, relabel one. Edits go
+    through the hub (HubCore.forget/relabel) and the list reloads once acknowledged."""
+
+    BINDINGS = [
+        Binding("escape,q", "dismiss", "close"),
+        Binding("up,k", "move(-1)", "↑"),
+        Binding("down,j", "move(1)", "↓"),
+        Binding("f", "forget", "forget"),
+        Binding("r", "relabel", "relabel"),
+        Binding("g", "reload", "reload"),
+        *(Binding(str(k), f"action_key({k})", show=False) for k in range(10)),
+    ]
+    DEFAULT_CSS = """
+    DemosScreen { align: center middle; }
+    #demos { width: 95%; height: auto; max-height: 90%; border: thick $accent;
+             padding: 0 1; background: $panel; }
+    """
+    ROWS_SHOWN = 25
+
+    def __init__(self, teacher_app: TeacherApp, rid: str) -> None:
+        super().__init__()
+        self.teacher_app = teacher_app
+        self.rid = rid
+        self.rows: list[DemoRecord] = []
+        self.cursor = -1  # index into rows; -1 until loaded (then the newest)
+        self.status = "loading…"
+        self.relabelling = False
+        self.waiting: tuple[str, DemoRecord] | None = None  # (edit id, its target)
+
+    @property
+    def hub(self) -> HubCore:
+        return self.teacher_app.hub
+
+    def compose(self) -> ComposeResult:
+        yield Static(id="demos")
+
+    def on_mount(self) -> None:
+        self.action_reload()
+        self.set_interval(RENDER_PERIOD, self._poll_edit)
+
+    def action_reload(self) -> None:
+        self.status = "loading…"
+        self._draw()
+        runtime = self.teacher_app.runtime
+        keys, rid = self.hub.keys, self.rid
+
+        def fetch() -> None:
+            try:
+                rows = fetch_demos(runtime.transport, keys, rid, timeout=3.0)
+            except FlexmlfdError as exc:
+                self.app.call_from_thread(self._failed, str(exc))
+            else:
+                self.app.call_from_thread(self._loaded, rows)
+
+        self.run_worker(fetch, thread=True, exclusive=True)
+
+    def _loaded(self, rows: list[DemoRecord]) -> None:
+        self.rows = rows
+        if not 0 <= self.cursor < len(rows):
+            self.cursor = len(rows) - 1
+        active = sum(d.active for d in rows)
+        self.status = f"{active} it learns from, {len(rows) - active} forgotten"
+        self._draw()
+
+    def _failed(self, error: str) -> None:
+        self.status = f"could not list: {error}"
+        self._draw()
+
+    def _selected(self) -> DemoRecord | None:
+        return self.rows[self.cursor] if 0 <= self.cursor < len(self.rows) else None
+
+    def action_move(self, delta: int) -> None:
+        if self.rows:
+            self.cursor = min(max(self.cursor + delta, 0), len(self.rows) - 1)
+            self.relabelling = False
+            self._draw()
+
+    def action_forget(self) -> None:
+        d = self._selected()
+        if d is None or not d.active or self.waiting is not None:
+            self._say("nothing to forget here" if self.waiting is None else "an edit is pending")
+            return
+        self.waiting = (self.hub.forget(self.rid, d.demo_id), d)
+        self._say(f"forgetting #{d.seq} ({d.action}) of robot {self.rid}…")
+
+    def action_relabel(self) -> None:
+        d = self._selected()
+        if d is None or not d.active or self.waiting is not None:
+            self._say("nothing to relabel here" if self.waiting is None else "an edit is pending")
+            return
+        self.relabelling = True
+        self._say(f"relabel #{d.seq} ({d.action}): press the new action's key, Esc cancels")
+
+    def action_action_key(self, number: int) -> None:
+        d = self._selected()
+        actions = self.teacher_app.actions[self.rid]
+        if not self.relabelling or d is None:
+            self._say("r first, then the new action's key")
+            return
+        if not 1 <= number <= min(len(actions), MAX_ACTION_KEYS) or actions[number - 1] == d.action:
+            self._say(f"not a new action for #{d.seq}: its actions are {', '.join(actions)}")
+            return
+        self.relabelling = False
+        action = actions[number - 1]
+        self.waiting = (self.hub.relabel(self.rid, d.demo_id, action), d)
+        self._say(f"relabelling #{d.seq} of robot {self.rid}: {d.action} → {action}…")
+
+    def action_dismiss(self) -> None:  # type: ignore[override]
+        if self.relabelling:
+            self.relabelling = False
+            self._say("relabel cancelled")
+            return
+        self.dismiss()
+
+    def _poll_edit(self) -> None:
+        if self.waiting is None:
+            return
+        edit_id, d = self.waiting
+        ack = self.hub.edits.results.get(edit_id)
+        if ack is None:
+            return
+        self.waiting = None
+        if ack.applied:
+            done = "forgot" if ack.op == "forget" else f"relabelled {ack.action}:"
+            self._say(f"{done} #{d.seq} of robot {self.rid}; it learns from {ack.n_demos}")
+        else:
+            self._say(f"robot {self.rid} refused to {ack.op} #{d.seq}: {ack.error}", "warning")
+        self.action_reload()
+
+    def _say(self, text: str, severity: str = "information") -> None:
+        self.teacher_app.say(text, severity)
+        self.status = text
+        self._draw()
+
+    def _draw(self) -> None:
+        if not self.is_mounted:
+            return
+        t = Table(
+            title=f"demonstrations of robot {self.rid}",
+            caption="↑↓ select · f forget · r then 1-9 relabel · g reload · Esc close",
+            expand=True,
+            box=None,
+            padding=(0, 1),
+        )
+        for col in ("#", "kind", "action", "t (s)", "by", "state", "edited"):
+            t.add_column(col, no_wrap=col != "state", overflow="fold")
+        first = max(0, min(self.cursor - self.ROWS_SHOWN // 2, len(self.rows) - self.ROWS_SHOWN))
+        for i in range(first, min(first + self.ROWS_SHOWN, len(self.rows))):
+            d = self.rows[i]
+            style = "reverse" if i == self.cursor else ("dim strike" if not d.active else "")
+            t.add_row(
+                f"▶ {d.seq}" if i == self.cursor else str(d.seq),
+                d.kind,
+                d.action,
+                f"{d.sim_time:.1f}",
+                d.teacher or "—",
+                d.state_text(),
+                d.edited,
+                style=style,
+            )
+        body = Table.grid()
+        body.add_row(t)
+        body.add_row(Text(self.status, style="bold"))
+        self.query_one("#demos", Static).update(body)
 
 
 def run_tui(cfg: HubConfig, stop: threading.Event | None = None) -> dict:

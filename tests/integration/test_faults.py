@@ -13,12 +13,16 @@ from __future__ import annotations
 
 import json
 import re
+import signal
 import sqlite3
+import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+import psutil
 import pytest
 
 from deploy.launcher import RestartPolicy
@@ -26,9 +30,15 @@ from protocol.errors import ConfigError
 from protocol.keys import KeyKind, Keys
 from protocol.messages import (
     ActionCommand,
+    DemoEdit,
+    EditAck,
     Status,
+    decode,
 )
 from protocol.scenario import load_scenario
+from protocol.session import SessionConfig
+from protocol.transport import ZenohTransport
+from robot_agent.store import read_history
 from tests.fixtures.durability import assert_same_decisions, offline_policy
 from tests.fixtures.faults import (
     LEASE_MS,
@@ -535,3 +545,137 @@ def test_partitioned_robot_waits_and_rejoins(tmp_path, session_name):
             f"robot {rid}: {len(acked)} acknowledged, hub counted {hub_count}, "
             f"{len(on_disk)} in its database, all acknowledged present"
         )
+
+
+# -- an edit whose sender dies before the acknowledgement -------------------------------------
+
+
+class EditProbe:
+    """Edits to robot A and its acknowledgements, heard on the session (zenoh's thread)."""
+
+    def __init__(self, keys: Keys, net: SessionConfig) -> None:
+        self.lock = threading.Lock()
+        self.edits: list[DemoEdit] = []
+        self.acks: list[EditAck] = []
+        self.status: Status | None = None
+        self.transport = ZenohTransport(net)
+        self.transport.subscribe(keys.edit("A"), self._on_sample)
+        self.transport.subscribe(keys.edit_ack("A"), self._on_sample)
+        self.transport.subscribe(keys.status("A"), self._on_sample)
+
+    def _on_sample(self, _key: str, payload: bytes) -> None:
+        body = decode(payload).body
+        with self.lock:
+            if isinstance(body, DemoEdit):
+                self.edits.append(body)
+            elif isinstance(body, EditAck):
+                self.acks.append(body)
+            elif isinstance(body, Status):
+                self.status = body
+
+    def acked(self, edit_id: str) -> list[EditAck]:
+        with self.lock:
+            return [a for a in self.acks if a.edit_id == edit_id]
+
+    def close(self) -> None:
+        self.transport.close()
+
+
+def _edit_rows(db: Path, demo_id: str) -> list[tuple[str, str]]:
+    with sqlite3.connect(f"file:{db}?mode=ro", uri=True) as conn:
+        q = "SELECT edit_id, op FROM edits WHERE demo_id = ?"
+        return conn.execute(q, (demo_id,)).fetchall()
+
+
+def _demos_cli(scenario: str, args: list[str], *cli: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "demos", cli[0], scenario, *cli[1:], *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+
+
+def test_a_forget_whose_sender_dies_before_the_ack_is_applied_whole_or_not_at_all(
+    tmp_path, session_name, processes
+):
+    """The sender of a forget (``flexmlfd demos forget``, with the hub's identity) is
+    SIGKILLed once its edit is on the wire and before the robot's acknowledgement can
+    reach it: robot A is paused (SIGSTOP) from before the edit is sent until after the
+    sender is dead, so the window is certain. Then either the robot resumes and applies
+    the edit, commits, refits and acknowledges (to nobody), or the robot is killed while
+    paused and the edit was never applied. After the restarts the store, the robot's
+    counts and a new listing agree: applied whole, or not at all; a forget applied once
+    is refused the second time."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    data = tmp_path / "run"
+    args = ["--session", session_name, "--speed", str(SPEED), "--data-dir", str(data)]
+    args += ["--connect", endpoint, "--no-multicast"]
+    # clients of one router: the router holds the edit for the paused robot (a peer's
+    # direct link to a stopped process never completes its handshake)
+    scenario = str(quick_task1(tmp_path, mode="client"))
+    processes.start("router", "router", "--listen", endpoint, "--no-multicast")
+    for rid in ROBOTS:
+        processes.start(f"robot-{rid}", "robot", scenario, "--id", rid, *args)
+    processes.start("world", "world", scenario, *args)
+    processes.start("hub", "hub", scenario, *args, "--no-exit")
+    db = data / "robot-A.sqlite"
+    net = SessionConfig(session=session_name, connect=(endpoint,), multicast=False)
+    probe = EditProbe(Keys(session_name), net)
+    try:
+        assert wait_until(lambda: db.exists() and len(stored(db)) >= 4, 240), processes.log("hub")
+        processes.procs["hub"].send_signal(signal.SIGINT)  # quiet: nothing else edits A now
+        assert exit_code(processes.procs["hub"], 30) == 0, processes.log("hub")
+        first, second = stored(db)[:2]
+
+        def forget_while_paused(demo_id: str, name: str) -> tuple[psutil.Process, DemoEdit]:
+            """Pause robot A, send the forget, kill its sender once the edit is seen."""
+            robot = psutil.Process(processes.procs["robot-A"].pid)
+            seen = len(probe.edits)
+            robot.suspend()
+            sender = processes.start(name, "demos", "forget", scenario, demo_id, "--robot", "A",
+                                     *args)  # fmt: skip
+            try:
+                assert wait_until(lambda: len(probe.edits) > seen, 60), processes.log(name)
+            finally:
+                sender.kill()
+                sender.wait(10)
+            edit = probe.edits[-1]
+            assert edit.demo_id == demo_id and not probe.acked(edit.edit_id)
+            return robot, edit
+
+        # 1: the robot resumes and applies it: committed, acknowledged, refitted
+        robot, edit = forget_while_paused(first, "forget-1")
+        robot.resume()
+        assert wait_until(lambda: probe.acked(edit.edit_id), 30)
+        assert all(a.applied for a in probe.acked(edit.edit_id))
+        assert _edit_rows(db, first) == [(edit.edit_id, "forget")]
+        assert read_history(db)[0].edited == "forgotten"
+        active = sum(d.edited != "forgotten" for d in read_history(db))
+        assert wait_until(
+            lambda: probe.status is not None and probe.status.policy_size == active, 30
+        ), probe.status
+        listed = _demos_cli(scenario, args, "list", "--robot", "A")
+        assert re.search(r"^A #1 .*\[forgotten\]$", listed.stdout, re.M), listed
+        again = _demos_cli(scenario, args, "forget", "1", "--robot", "A")
+        assert again.returncode == 2 and "is forgotten" in again.stderr, again.stderr
+        assert _edit_rows(db, first) == [(edit.edit_id, "forget")]  # applied once
+
+        # 2: the robot is killed while the edit waits for it: never applied
+        robot, lost = forget_while_paused(second, "forget-2")
+        robot.kill()
+        robot.wait(10)
+        assert _edit_rows(db, second) == [] and read_history(db)[1].edited == ""
+        processes.start("robot-A-2", "robot", scenario, "--id", "A", *args)
+        assert wait_until(lambda: "robot A up" in processes.log("robot-A-2"), 120)
+        listed = _demos_cli(scenario, args, "list", "--robot", "A")
+        assert re.search(r"^A #2 (?!.*forgotten).*$", listed.stdout, re.M), listed.stdout
+        assert not probe.acked(lost.edit_id)
+        done = _demos_cli(scenario, args, "forget", "2", "--robot", "A")
+        assert done.returncode == 0 and "A #2: forgotten" in done.stdout, done.stderr
+        assert [op for _, op in _edit_rows(db, second)] == ["forget"]
+        assert [d.edited for d in read_history(db)][:2] == ["forgotten", "forgotten"]
+    finally:
+        probe.close()

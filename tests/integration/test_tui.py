@@ -22,8 +22,11 @@ from pathlib import Path
 
 import pytest
 
+from protocol.keys import Keys
+from protocol.messages import Status, decode
 from protocol.scenario import Scenario, load_scenario
 from protocol.session import SessionConfig
+from protocol.transport import ZenohTransport
 from teacher_hub.node import HubConfig, HubConflictError, HubRuntime
 from teacher_hub.tui import HelpScreen, TeacherApp
 from teacher_hub.views import Phase
@@ -314,6 +317,13 @@ def stored_demos(fleet, rid: str) -> list:
         store.close()
 
 
+def stored_history(fleet, rid: str) -> list:
+    """Every row of a robot's store, forgotten ones too."""
+    from robot_agent.store import read_history
+
+    return read_history(fleet.scenario().data_path / f"robot-{rid}.sqlite")
+
+
 def _poisoned(rid: str, truth: dict, state: dict) -> str:
     """A teacher who gets one rule wrong: robot A is shown to sort yellow balls left (as
     its red ones), so it soon does that on its own, and the oracle calls it wrong."""
@@ -497,6 +507,110 @@ def test_tui_in_a_real_terminal(tmp_path, session_name, processes):
     result = json.loads(summary.read_text())
     assert result["teacher"]["kind"] == "tui"
     assert result["robots"][rid]["demonstrations"] == 1
+
+
+class StatusProbe:
+    """The robots' latest status, heard on the session as any client would."""
+
+    def __init__(self, fleet: Fleet) -> None:
+        net = SessionConfig(session=fleet.session, connect=(fleet.endpoint,), multicast=False)
+        self.transport = ZenohTransport(net)
+        self.latest: dict[str, Status] = {}
+        keys = Keys(fleet.session)
+        self._sub = self.transport.subscribe(keys.all_robots("status"), self._on_status)
+
+    def _on_status(self, key: str, payload: bytes) -> None:
+        env = decode(payload, Status)
+        self.latest[env.sender] = env.body  # type: ignore[assignment]
+
+    def close(self) -> None:
+        self._sub.close()
+        self.transport.close()
+
+
+def _tmux_hub(tmux: Tmux, fleet: Fleet, summary: Path) -> None:
+    hub = [sys.executable, "-m", "deploy.cli", "hub", TASK1, "--teacher", "tui"]
+    hub += [*fleet.args, "--summary", str(summary), "--quiet"]
+    # COLUMNS/LINES of the test's environment would override the terminal's size
+    env = "env -u COLUMNS -u LINES TERM=xterm-256color"
+    command = f"cd {REPO} && {env} {' '.join(hub)}; echo HUB-EXITED $?; sleep 60"
+    tmux("new-session", "-d", "-s", tmux.target, "-x", "150", "-y", "45", command)
+    tmux.wait_for(r"robot\s+mode", 60)
+
+
+def _give_a_wrong_label(tmux: Tmux, fleet: Fleet, rid: str) -> str:
+    """Read robot ``rid``'s request and its ball off the screen, as a person would, and
+    press the key of an action the task's rules do not give; returns that action."""
+    tmux.wait_for(rf"robot ({rid}) ─", 10)
+    request = int(tmux.wait_for(r"request\s+#(\d+) open", 90).group(1))
+    truth = tmux.wait_for(r"station=(\d)\s+head=(\w+)", 10)
+    station = int(truth.group(1))
+    seen = {"station": station, "head": truth.group(2), "rule": DEFAULT_RULES[station]}
+    names = fleet.scenario().robot(rid).actions.names
+    wrong = next(a for a in names if a != task1(rid, seen, {}))
+    tmux("send-keys", "-t", tmux.target, str(names.index(wrong) + 1))
+    tmux.wait_for(rf"demonstrated {wrong} to {rid} \(request #{request}", 20)
+    return wrong
+
+
+def _cli(fleet: Fleet, action: str, *args: str) -> str:
+    res = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", "demos", action, TASK1, *args, *fleet.args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    return res.stdout
+
+
+def test_a_wrong_label_is_found_in_the_demonstrations_panel_and_forgotten(
+    tmp_path, session_name, processes
+):
+    """In tmux, as a person: a wrong label given by key is found in robot A's
+    demonstrations panel and forgotten there; the robot's store keeps it as history and
+    its policy leaves it out. Then the same for robot B through ``flexmlfd demos``
+    against the live robot."""
+    tmux = Tmux(f"flexmlfd-{session_name}")
+    fleet = start_fleet(processes, tmp_path, session_name, world=True, speed=1)
+    probe = StatusProbe(fleet)
+    try:
+        _tmux_hub(tmux, fleet, tmp_path / "tui-summary.json")
+        wrong = _give_a_wrong_label(tmux, fleet, "A")
+        assert wait_until(lambda: [d.action for d in stored_demos(fleet, "A")] == [wrong], 20)
+        tmux("send-keys", "-t", tmux.target, "d")
+        tmux.wait_for("demonstrations of robot A", 10)
+        tmux.wait_for(rf"▶ 1\s+request\s+{wrong}\s+[\d.]+\s+hub\s+R=", 10)
+        tmux("send-keys", "-t", tmux.target, "f")
+        tmux.wait_for(r"forgot #1 of robot A; it learns from 0", 20)
+        tmux.wait_for(rf"1\s+request\s+{wrong}\s+.*forgotten", 10)
+        (row,) = stored_history(fleet, "A")
+        assert (row.action, row.edited) == (wrong, "forgotten") and not stored_demos(fleet, "A")
+        assert wait_until(
+            lambda: (s := probe.latest.get("A")) is not None and s.n_demos == 0 == s.policy_size,
+            30,
+        ), probe.latest.get("A")
+        tmux("send-keys", "-t", tmux.target, "Escape")
+        tmux("send-keys", "-t", tmux.target, "Down")
+        wrong_b = _give_a_wrong_label(tmux, fleet, "B")
+        assert wait_until(lambda: len(stored_demos(fleet, "B")) == 1, 20)
+        listed = _cli(fleet, "list", "--robot", "B")
+        assert re.search(rf"^B #1 request {wrong_b} t=[\d.]+ by hub  R=", listed, re.M), listed
+        out = _cli(fleet, "forget", "1", "--robot", "B")
+        assert "B #1: forgotten; robot B learns from 0" in out, out
+        assert [d.edited for d in stored_history(fleet, "B")] == ["forgotten"]
+        assert wait_until(
+            lambda: (s := probe.latest.get("B")) is not None and s.n_demos == 0 == s.policy_size,
+            30,
+        ), probe.latest.get("B")
+        assert "[forgotten]" in _cli(fleet, "list", "--robot", "B")
+        tmux("send-keys", "-t", tmux.target, "q")
+        tmux.wait_for("HUB-EXITED 0", 30)
+    finally:
+        tmux.kill()
+        probe.close()
 
 
 # -- small pieces, no processes ---------------------------------------------------------------
