@@ -316,6 +316,37 @@ def build_distance_index(points: NDArray[np.float64]) -> tuple[cKDTree, float]:
     return tree, float(dist[:, 1].mean())
 
 
+def contradicted_labels(
+    points: NDArray[np.float64],
+    y_idx: NDArray[np.intp],
+    radius: float,
+    share: float,
+    min_neighbours: int,
+) -> NDArray[np.bool_]:
+    """Which demonstrations are contradicted by their neighbourhood: at least
+    ``min_neighbours`` other demonstrations lie within ``radius`` of one, and at least
+    ``share`` of them carry one and the same action other than its own.
+
+    Such a point is a mislabel (a wrong key, a label stored with a later state), not a
+    boundary: the same situation was shown, nearly always, with another action. This is
+    Wilson's edited nearest neighbour rule (IEEE Trans. SMC 1972), asking for a
+    consensus of the neighbours rather than a plain majority, so that a state shown
+    with mixed labels stays a boundary. ``radius`` 0 counts exact repeats only.
+    """
+    out = np.zeros(len(y_idx), dtype=bool)
+    if len(y_idx) <= min_neighbours:
+        return out
+    tree = cKDTree(points)
+    for i, near in enumerate(tree.query_ball_point(points, r=max(radius, 1e-12))):
+        if len(near) <= min_neighbours:  # ``near`` includes the point itself
+            continue
+        labels = y_idx[[j for j in near if j != i]]
+        counts = np.bincount(labels)
+        top = int(counts.argmax())
+        out[i] = top != y_idx[i] and counts[top] >= share * len(labels)
+    return out
+
+
 def boundary_thresholds(
     proba: NDArray[np.float64],
     y_idx: NDArray[np.intp],
@@ -446,6 +477,14 @@ class CBALearner(BaseEstimator):
       exceeded, so the robot would ask about that cluster forever. An action with fewer
       examples keeps its errors' full confidence: there an error means "too few
       examples", and the robot should keep asking.
+    - label noise: a demonstration with at least ``cv`` others within the distance
+      threshold, ``label_noise_share`` = 0.8 of them or more of one other action, is a
+      mislabel (:func:`contradicted_labels`; ``label_noise_`` marks them). It is kept
+      (in the store and in the distance index) but the classifier, its cross-validation
+      and so the thresholds are fitted without it: one wrong key neither teaches a wrong
+      action nor sets a threshold the robot can never exceed. Repeated, it is believed:
+      two or more such labels among five neighbours are a boundary. ``None`` turns
+      this off.
 
     Edge cases:
 
@@ -473,6 +512,7 @@ class CBALearner(BaseEstimator):
         distance_multiplier: float = 3.0,
         default_confidence_threshold: float = 0.7,
         max_confidence_threshold: float = 0.95,
+        label_noise_share: float = 0.8,
         cv: int = 5,
         random_state: int | None = None,
         C: float = 1.0,
@@ -484,6 +524,7 @@ class CBALearner(BaseEstimator):
         self.distance_multiplier = distance_multiplier
         self.default_confidence_threshold = default_confidence_threshold
         self.max_confidence_threshold = max_confidence_threshold
+        self.label_noise_share = label_noise_share
         self.cv = cv
         self.random_state = random_state
         self.C = C
@@ -513,6 +554,10 @@ class CBALearner(BaseEstimator):
                 "max_confidence_threshold",
                 f"must be in [default_confidence_threshold, 1] = [{t}, 1], got {top!r}",
             )
+        share = self.label_noise_share
+        is_share = isinstance(share, Real) and not isinstance(share, bool) and 0.5 < share <= 1
+        if not (share is None or is_share):
+            raise ConfigError("label_noise_share", f"must be None or in (0.5, 1], got {share!r}")
         if not (isinstance(self.cv, int) and not isinstance(self.cv, bool) and self.cv >= 2):
             raise ConfigError("cv", f"must be an int >= 2, got {self.cv!r}")
         rs = self.random_state
@@ -572,6 +617,7 @@ class CBALearner(BaseEstimator):
         self.oof_proba_ = None
         self.confidence_thresholds_: dict[tuple[str, str], float] = {}
         self.boundary_errors_: dict[tuple[str, str], int] = {}
+        self.label_noise_ = np.zeros(n, dtype=bool)
         default = float(self.default_confidence_threshold)
         if n == 0:
             self.mean_ = np.zeros(d)
@@ -593,6 +639,21 @@ class CBALearner(BaseEstimator):
         all_features = len(self.distance_features_) == d
         tree, self.mean_nn_distance_ = build_distance_index(Xs[:, self.distance_features_])
         self.distance_threshold_ = float(self.distance_multiplier) * self.mean_nn_distance_
+        # mislabels stay in the distance index; the classifier and its thresholds are
+        # fitted on the rest (classes_ and oof_proba_ are theirs)
+        if self.label_noise_share is not None:
+            self.label_noise_ = contradicted_labels(
+                Xs[:, self.distance_features_],
+                y_idx,
+                self.distance_threshold_,
+                float(self.label_noise_share),
+                self.cv,
+            )
+        keep = ~self.label_noise_
+        Xs = Xs[keep]
+        classes, y_idx = np.unique(np.array(labels, dtype=str)[keep], return_inverse=True)
+        self.classes_ = classes
+        n = len(y_idx)
 
         names = tuple(str(c) for c in classes)
         proba: Proba | None = None

@@ -198,15 +198,60 @@ def test_one_mislabelled_demonstration_does_not_make_the_robot_ask_forever() -> 
         assert all(d.action == "SortLeft" for d in decisions if d.autonomous)
         return float(np.mean([d.autonomous for d in decisions]))
 
-    unbounded = CBALearner("gmm", max_confidence_threshold=1.0, random_state=0).fit(X, y)
+    raw = {"label_noise_share": None, "random_state": 0}  # the ceiling alone
+    unbounded = CBALearner("gmm", max_confidence_threshold=1.0, **raw).fit(X, y)
     assert unbounded.confidence_thresholds_[("SortLeft", "Wait")] > 0.999
-    bounded = CBALearner("gmm", random_state=0).fit(X, y)
+    bounded = CBALearner("gmm", **raw).fit(X, y)
     assert bounded.confidence_thresholds_[("SortLeft", "Wait")] == 0.95
     assert autonomous_share(unbounded) == 0.0 and autonomous_share(bounded) > 0.9
     # With fewer SortLeft examples than folds the same error means "too few examples":
     # it keeps its full confidence (the threshold is above the ceiling).
-    few = CBALearner("gmm", random_state=0).fit(np.vstack([X[:14], X[-1:]]), [*y[:14], "Wait"])
+    few = CBALearner("gmm", **raw).fit(np.vstack([X[:14], X[-1:]]), [*y[:14], "Wait"])
     assert few.confidence_thresholds_[("SortLeft", "Wait")] > 0.95
+    # By default the point is also a mislabel (39 SortLeft around it): not learned from
+    edited = CBALearner("gmm", random_state=0).fit(X, y)
+    assert np.flatnonzero(edited.label_noise_).tolist() == [len(y) - 1]
+    assert ("SortLeft", "Wait") not in edited.boundary_errors_ or not any(
+        edited.boundary_errors_.values()
+    )
+    assert autonomous_share(edited) > 0.9
+
+
+@pytest.mark.parametrize("kind", CLASSIFIERS)
+def test_wrong_keys_at_a_repeated_state_are_label_noise_not_a_boundary(kind: str) -> None:
+    """Task 1 with the human-like teacher (seed 9): the empty reading (0, 0, 0) was
+    labelled Wait 83 times and, by wrong keys or answers stored with a later state,
+    SortLeft twice, SortRight twice and Leave once. Those five errors set the boundary
+    thresholds at the ceiling, 0.95, above the 83/88 = 0.94 the classifier can give
+    there: the robot asked at every empty reading. The errors are contradicted by their
+    neighbourhood, so they are label noise: the thresholds stay at the default."""
+    rng = np.random.default_rng(3)
+    colours = {"SortLeft": (40.0, 70.0, 205.0), "SortRight": (200.0, 180.0, 50.0)}
+    X = [np.zeros((88, 3))]
+    y = ["Wait"] * 83 + ["SortLeft"] * 2 + ["SortRight"] * 2 + ["Leave"]
+    for action, centre in colours.items():
+        X.append(np.array(centre) + rng.normal(0.0, 10.0, (8, 3)))
+        y += [action] * 8
+    learner = CBALearner(kind, random_state=0).fit(np.vstack(X), y)
+    assert learner.label_noise_.sum() == 5
+    assert all(v == 0 for v in learner.boundary_errors_.values())
+    empty = learner.decide(np.zeros(3))
+    assert empty.action == "Wait" and empty.autonomous, empty
+    unfiltered = CBALearner(kind, label_noise_share=None, random_state=0).fit(np.vstack(X), y)
+    # 83 of 87 is not unanimous: counted, the errors put the threshold at 0.93-0.95,
+    # within a hair of the 0.93-0.94 the classifier gives there
+    assert unfiltered.boundary_errors_[("Wait", "SortLeft")] == 2
+    assert unfiltered.confidence_thresholds_[("Wait", "SortLeft")] > 0.92
+
+
+def test_a_state_shown_with_two_actions_alike_still_asks() -> None:
+    """Not noise: a state labelled both ways about equally is a real boundary (the
+    papers' duplicate-state case), and the robot keeps asking there."""
+    X = np.vstack([np.zeros((20, 2)), np.full((10, 2), 5.0)])
+    y = ["a", "b"] * 10 + ["c"] * 10
+    learner = CBALearner("gmm", random_state=0).fit(X, y)
+    assert not learner.label_noise_.any()
+    assert not learner.decide(np.zeros(2)).autonomous
 
 
 @pytest.mark.parametrize("kind", CLASSIFIERS)
@@ -271,6 +316,9 @@ def test_decide_before_fit_and_bad_states() -> None:
         ({"default_confidence_threshold": 1.5}, "default_confidence_threshold"),
         ({"max_confidence_threshold": 1.01}, "max_confidence_threshold"),
         ({"max_confidence_threshold": 0.6}, "max_confidence_threshold"),  # < the default
+        ({"label_noise_share": 0.5}, "label_noise_share"),
+        ({"label_noise_share": True}, "label_noise_share"),
+        ({"label_noise_share": 1.5}, "label_noise_share"),
         ({"cv": 1}, "cv"),
         ({"cv": True}, "cv"),
         ({"random_state": "seed"}, "random_state"),
@@ -295,6 +343,7 @@ def test_get_params_set_params_round_trip() -> None:
         "distance_multiplier": 2.5,
         "default_confidence_threshold": 0.8,
         "max_confidence_threshold": 0.9,
+        "label_noise_share": 0.9,
         "cv": 3,
         "random_state": 42,
         "C": 10.0,
