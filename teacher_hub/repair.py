@@ -58,7 +58,7 @@ class DemoRecord:
         return self.edited != "forgotten"
 
     def state_text(self) -> str:
-        return " ".join(f"{k}={v:g}" for k, v in self.state.items())
+        return " ".join(f"{k}={v:.4g}" for k, v in self.state.items())
 
 
 def records(page: DemoList) -> list[DemoRecord]:

@@ -197,6 +197,11 @@ def _fmt(x: float | None, digits: int = 2, none: str = "—") -> str:
     return f"{x:.{digits}f}"
 
 
+def _sent(x: float) -> float | None:
+    """A telemetry value, or None for the -1 a robot sends for "none" (infinity)."""
+    return None if x < 0 else x
+
+
 def _plain(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:.2f}"
@@ -700,7 +705,7 @@ class TeacherApp(App[dict]):
                 Text(
                     f"{s.proposed or '—'} · confidence {_fmt(s.confidence)} "
                     f"(threshold {_fmt(s.confidence_threshold)}) · distance "
-                    f"{_fmt(s.distance)} (threshold {_fmt(s.distance_threshold)}) · "
+                    f"{_fmt(_sent(s.distance))} (threshold {_fmt(_sent(s.distance_threshold))}) · "
                     f"{s.reason} · policy of {s.policy_size} demonstrations"
                 ),
             )
