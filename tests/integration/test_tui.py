@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import json
 import re
-import shutil
 import subprocess
 import sys
 import time
@@ -31,6 +30,7 @@ from teacher_hub.node import HubConfig, HubConflictError, HubRuntime
 from teacher_hub.tui import HelpScreen, TeacherApp
 from teacher_hub.views import Phase
 from tests.fixtures.processes import REPO, Processes, free_port, wait_until
+from tests.fixtures.tmux import Tmux
 from world_sim.tasks.ballsort.oracles import task1
 from world_sim.tasks.ballsort.world import DEFAULT_RULES
 
@@ -412,51 +412,6 @@ def test_bad_keys_pause_and_correcting_a_wrong_action(
     summary = runtime.close()
     assert summary["robots"]["A"]["corrections"] == 1
     assert summary["robots"]["A"]["robot_reported_corrections"] == 1
-
-
-class Tmux:
-    """One tmux server of our own (-L), so nothing else on the machine is touched."""
-
-    def __init__(self, name: str) -> None:
-        self.binary = shutil.which("tmux")
-        if self.binary is None:
-            pytest.fail(
-                "tmux is not installed: the real-terminal test of the teacher UI needs it "
-                "(Debian: apt-get install tmux)",
-                pytrace=False,
-            )
-        self.socket = name
-        self.target = name
-
-    def __call__(self, *args: str) -> str:
-        res = subprocess.run(
-            [self.binary, "-L", self.socket, *args],
-            capture_output=True,
-            text=True,
-            timeout=20,
-            check=False,
-        )
-        return res.stdout
-
-    def screen(self) -> str:
-        return self("capture-pane", "-p", "-t", self.target)
-
-    def wait_for(self, pattern: str, timeout: float) -> re.Match:
-        found: list[re.Match] = []
-
-        def seen() -> bool:
-            m = re.search(pattern, self.screen())
-            if m:
-                found.append(m)
-            return m is not None
-
-        assert wait_until(seen, timeout, interval=0.2), (
-            f"{pattern!r} not on screen:\n{self.screen()}"
-        )
-        return found[-1]
-
-    def kill(self) -> None:
-        self("kill-server")
 
 
 def test_tui_in_a_real_terminal(tmp_path, session_name, processes):
