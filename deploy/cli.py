@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -16,9 +17,21 @@ from deploy.acl import run_cli as acl_cli
 from deploy.demos import ACTIONS as DEMO_ACTIONS
 from deploy.demos import add_arguments as add_demos_arguments
 from protocol.errors import FlexmlfdError
+from protocol.keys import Keys
 from protocol.runtime import setup_logging, stop_on_signals
 from protocol.scenario import Scenario, load_scenario
 from protocol.session import SessionConfig, add_session_arguments, session_from_args
+
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+LOG_LEVEL_HELP = "DEBUG, INFO (default), WARNING or ERROR"
+
+
+def log_level(text: str) -> str:
+    """An argparse type: a log level by name, any case; anything else is refused."""
+    level = text.upper()
+    if level not in LOG_LEVELS:
+        raise argparse.ArgumentTypeError(f"{text!r} is not one of {', '.join(LOG_LEVELS)}")
+    return level
 
 
 def _scenario_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,7 +59,7 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the scripted teacher's model: fast, or human-like (docs/scenarios.md)",
     )
-    g.add_argument("--log-level", default="INFO")
+    g.add_argument("--log-level", default="INFO", type=log_level, help=LOG_LEVEL_HELP)
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
@@ -282,6 +295,56 @@ def cmd_demos(args: argparse.Namespace) -> int:
     return run(sc, _network(args, sc), args)
 
 
+def cmd_echo(args: argparse.Namespace) -> int:
+    from deploy.traffic import EchoOptions, echo
+
+    sc = scenario_from_args(args)
+    setup_logging("echo", args.log_level)
+    opts = EchoOptions(
+        args.key, args.robot, args.kind, args.json, args.count, args.duration or math.inf
+    )
+    echo(_network(args, sc), Keys(sc.session), opts, stop_on_signals())
+    return 0
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from deploy.traffic import list_session
+
+    sc = scenario_from_args(args)
+    setup_logging("list", args.log_level)
+    stop_on_signals()
+    rows = list_session(_network(args, sc), Keys(sc.session), args.wait)
+    return 0 if rows else 1
+
+
+def cmd_hz(args: argparse.Namespace) -> int:
+    from deploy.traffic import hz
+
+    sc = scenario_from_args(args)
+    setup_logging("hz", args.log_level)
+    hz(
+        _network(args, sc),
+        Keys(sc.session),
+        args.key,
+        stop_on_signals(),
+        every=args.every,
+        duration=args.duration or math.inf,
+    )
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from deploy.export import export
+
+    sc = scenario_from_args(args)
+    robots = sc.robot_ids if args.robot == "all" else (args.robot,)
+    sc.robot(robots[0])  # a ConfigError names an unknown robot
+    out = Path(args.out or sc.data_path / f"demonstrations.{args.format}")
+    n = export(sc, robots, args.format, out, active=args.active)
+    print(f"wrote {n} demonstration(s) of {', '.join(robots)} to {out}")
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from deploy.figures import plot_confidence
 
@@ -298,7 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("router", help="run a zenoh router (needed across hosts)")
     add_session_arguments(p)
-    p.add_argument("--log-level", default="INFO")
+    p.add_argument("--log-level", default="INFO", type=log_level, help=LOG_LEVEL_HELP)
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("world", help="run the world simulator")
@@ -423,7 +486,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="the scripted teacher's model for every trial (default: each scenario's own)",
     )
-    p.add_argument("--log-level", default="INFO")
+    p.add_argument("--log-level", default="INFO", type=log_level, help=LOG_LEVEL_HELP)
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("check", help="validate a scenario file")
@@ -438,6 +501,39 @@ def build_parser() -> argparse.ArgumentParser:
     add_demos_arguments(p)
     add_session_arguments(p, with_session=False)
     p.set_defaults(func=cmd_demos)
+
+    p = sub.add_parser("export", help="the demonstrations as a table: Parquet or CSV")
+    _scenario_arguments(p)
+    p.add_argument("--robot", default="all", help="robot id, or all (default)")
+    p.add_argument("--format", choices=("parquet", "csv"), default="parquet")
+    p.add_argument("--out", default="", help="file to write (DATA_DIR/demonstrations.FORMAT)")
+    p.add_argument("--active", action="store_true", help="leave out forgotten demonstrations")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("echo", help="print a live session's messages, decoded (docs/protocol.md)")
+    _scenario_arguments(p)
+    p.add_argument("key", nargs="?", default="**", help="key glob under the session (**)")
+    p.add_argument("--robot", default="", help="only this robot's keys")
+    p.add_argument("--kind", default="", help="only this message type (demo, request, ...)")
+    p.add_argument("--json", action="store_true", help="one JSON object a line")
+    p.add_argument("--count", type=int, default=0, help="stop after N messages")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after S wall seconds")
+    add_session_arguments(p, with_session=False)
+    p.set_defaults(func=cmd_echo)
+
+    p = sub.add_parser("list", help="who is in a live session: robots, hubs, the world")
+    _scenario_arguments(p)
+    p.add_argument("--wait", type=float, default=2.0, help="wall seconds to listen (2)")
+    add_session_arguments(p, with_session=False)
+    p.set_defaults(func=cmd_list)
+
+    p = sub.add_parser("hz", help="messages and bytes per second of a live session's keys")
+    _scenario_arguments(p)
+    p.add_argument("key", help="key glob under the session, e.g. robot/A/obs or robot/*/status")
+    p.add_argument("--every", type=float, default=1.0, help="seconds between reports (1)")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after S wall seconds")
+    add_session_arguments(p, with_session=False)
+    p.set_defaults(func=cmd_hz)
 
     p = sub.add_parser("scale", help="the scalability study: metrics against robot count")
     p.add_argument("scenario", help="base scenario (one [[robots]] template), e.g. beacon3")
@@ -467,7 +563,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--max-sim-time", type=float, default=0.0, help="stop every trial there (a fixed budget)"
     )
-    p.add_argument("--log-level", default="INFO")
+    p.add_argument("--log-level", default="INFO", type=log_level, help=LOG_LEVEL_HELP)
     p.set_defaults(func=cmd_scale)
 
     p = sub.add_parser("acl", help="write TLS + access-control zenoh configs for a fleet")

@@ -184,17 +184,22 @@ class FeatureSpec:
     def local(self) -> tuple[str, ...]:
         return self.o + self.s + self.c
 
+    def range_of(self, feature: str) -> tuple[float, ...] | None:
+        """The declared range of a state feature (a teammate's ``<mate>.<f>`` takes the
+        range of ``f``), or None."""
+        return self.ranges.get(feature) or self.ranges.get(feature.rpartition(".")[2])
+
     def moved(self, feature: str, before: float, after: float, tolerance: float) -> bool:
         """Whether a feature moved by more than ``tolerance`` of its scale (its declared
         range's width, else max(1, |before|))."""
-        bounds = self.ranges.get(feature) or self.ranges.get(feature.rpartition(".")[2])
+        bounds = self.range_of(feature)
         scale = bounds[1] - bounds[0] if bounds is not None else max(1.0, abs(before))
         return abs(after - before) > tolerance * scale
 
     def admits(self, feature: str, value: float) -> bool:
         """Whether ``value`` is one ``feature`` may take (its declared range, else bounded
         by MAX_FEATURE_VALUE; a teammate's ``<mate>.<f>`` takes the range of ``f``)."""
-        bounds = self.ranges.get(feature) or self.ranges.get(feature.rpartition(".")[2])
+        bounds = self.range_of(feature)
         if bounds is None:
             return -MAX_FEATURE_VALUE <= value <= MAX_FEATURE_VALUE
         return bounds[0] <= value <= bounds[1]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import re
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -138,6 +139,29 @@ class _ZenohHandle:
             self._obj = None
 
 
+_RUST_SOURCE = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+_IN_USE = re.compile(r"bound to (\S+?):? .*Address already in use")
+_UNREACHABLE = re.compile(r"Unable to connect to any of \[(.*)\]")
+
+
+def describe_open_error(text: str, config: SessionConfig) -> str:
+    """Zenoh's error on opening a session as one line a user can act on: what failed,
+    on which endpoint, what to try; never a Rust source path."""
+    text = _RUST_SOURCE.sub("", text).strip()
+    if m := _IN_USE.search(text):
+        return (
+            f"cannot listen on {m.group(1)}: the address is in use (another router or "
+            "process listens there); choose another port with --listen"
+        )
+    if m := _UNREACHABLE.search(text):
+        endpoints = ", ".join(config.connect) or re.sub(r"Single\((.*?)\)", r"\1", m.group(1))
+        return (
+            f"cannot reach a zenoh router at {endpoints} (gave up waiting): is `flexmlfd "
+            "router` running there, and is --connect right?"
+        )
+    return f"cannot open a zenoh session: {text}"
+
+
 class ZenohTransport(Transport):
     """The real transport: one zenoh session. Keeps every declared entity referenced."""
 
@@ -148,7 +172,7 @@ class ZenohTransport(Transport):
         try:
             self._session = zenoh.open(config.to_zenoh())
         except Exception as exc:
-            raise TransportError(f"cannot open zenoh session: {exc}") from exc
+            raise TransportError(describe_open_error(str(exc), config)) from None
         self._handles: list[_ZenohHandle] = []
         self._publishers: dict[tuple[str, bool], Any] = {}
         self._lock = threading.Lock()

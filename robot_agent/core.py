@@ -361,7 +361,9 @@ class RobotAgent:
         if not self.pool.accept(key, env.sender, d, self.rejections):
             return False
         try:
-            new = self.store.add(d.demo_id, "pooled", d.action, d.state, self.now, 0, d.origin)
+            new = self.store.add(
+                d.demo_id, "pooled", d.action, d.state, self.now, 0, d.origin, self.episode
+            )
         except StoreError as exc:
             log.error("robot %s: %s", self.rid, exc)
             return False
@@ -588,12 +590,17 @@ class RobotAgent:
             self._ack(demo, False, f"unknown demonstration kind {demo.kind!r}", ())
 
     def _store(
-        self, demo: Demonstration, state: tuple[float, ...], decision_id: int, sender: str
+        self,
+        demo: Demonstration,
+        state: tuple[float, ...],
+        decision_id: int,
+        sender: str,
+        episode: int,
     ) -> bool:
         """Store durably, then learn; False (and a refusal ack) if the store failed."""
         try:
             new = self.store.add(
-                demo.demo_id, demo.kind, demo.action, state, self.now, decision_id, sender
+                demo.demo_id, demo.kind, demo.action, state, self.now, decision_id, sender, episode
             )
         except StoreError as exc:
             log.error("robot %s: %s", self.rid, exc)
@@ -632,7 +639,7 @@ class RobotAgent:
         if labelled is None:
             self._ack(demo, False, f"the state at t={seen:g} is no longer known", ())
             return
-        if self._store(demo, labelled, self._decision_seq + 1, env.sender):
+        if self._store(demo, labelled, self._decision_seq + 1, env.sender, self.episode):
             self._close_request("answered")
             if self._moved_since(labelled):
                 # stored as given, but not executed blindly: the robot decides afresh on
@@ -660,7 +667,7 @@ class RobotAgent:
         if record is None or record.mode != "autonomous":
             self._ack(demo, False, f"no autonomous decision {demo.decision_id} to correct", ())
             return
-        if self._store(demo, record.state, record.decision_id, sender):
+        if self._store(demo, record.state, record.decision_id, sender, record.episode):
             self.progress.corrected(record.episode, self.episode)
             self.publish_status()
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from protocol.errors import StoreError
 
-SCHEMA_VERSION = 3  # 3: who gave each demonstration, forgotten rows, the edits table
+SCHEMA_VERSION = 3  # 3: who gave each one, its episode, forgotten rows, the edits table
 EDIT_OPS = ("forget", "relabel")
 
 _SCHEMA = """
@@ -39,6 +39,7 @@ CREATE TABLE IF NOT EXISTS demos (
     wall_time REAL NOT NULL,
     decision_id INTEGER NOT NULL,
     teacher TEXT NOT NULL DEFAULT '',
+    episode INTEGER NOT NULL DEFAULT -1,
     forgotten_by TEXT
 );
 CREATE TABLE IF NOT EXISTS edits (
@@ -54,11 +55,12 @@ CREATE TABLE IF NOT EXISTS edits (
 );
 """
 
-# schema 2 had neither the teacher nor the forgotten mark; its rows are kept as they are
-_FROM_SCHEMA_2 = (
-    "ALTER TABLE demos ADD COLUMN teacher TEXT NOT NULL DEFAULT ''",
-    "ALTER TABLE demos ADD COLUMN forgotten_by TEXT",
-)
+# columns added since schema 2, with their defaults for the rows already stored
+_ADDED_COLUMNS = {
+    "teacher": "TEXT NOT NULL DEFAULT ''",
+    "episode": "INTEGER NOT NULL DEFAULT -1",
+    "forgotten_by": "TEXT",
+}
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,8 @@ class StoredDemo:
     seq: int = 0
     teacher: str = ""
     edited: str = ""  # "", "forgotten" or "relabelled from <action>"
+    episode: int = -1  # -1: not known (a store of schema 2)
+    wall_time: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -102,16 +106,18 @@ class DemoStore:
             raise StoreError(f"cannot open demonstration store {self.path}: {exc}") from exc
 
     def _migrate(self) -> None:
-        """Bring a schema-2 store to schema 3 in place (one transaction)."""
+        """Bring an older store to this schema in place (one transaction): add the
+        columns it lacks; its rows are kept as they are."""
         tables = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master")}
-        if "meta" not in tables:
+        if "demos" not in tables:
             return
-        row = self._db.execute("SELECT value FROM meta WHERE key = 'schema'").fetchone()
-        if row is None or row[0] != "2":
+        have = {r[1] for r in self._db.execute("PRAGMA table_info(demos)")}
+        missing = [(c, decl) for c, decl in _ADDED_COLUMNS.items() if c not in have]
+        if not missing:
             return
         self._db.execute("BEGIN IMMEDIATE")
-        for statement in _FROM_SCHEMA_2:
-            self._db.execute(statement)
+        for column, declaration in missing:
+            self._db.execute(f"ALTER TABLE demos ADD COLUMN {column} {declaration}")
         self._db.execute("UPDATE meta SET value = ? WHERE key = 'schema'", (str(SCHEMA_VERSION),))
         self._db.execute("COMMIT")
 
@@ -137,13 +143,14 @@ class DemoStore:
         sim_time: float,
         decision_id: int,
         teacher: str = "",
+        episode: int = -1,
     ) -> bool:
         """Store durably; True if new, False if ``demo_id`` was already stored (also when
         it was forgotten since: a resend never brings a forgotten demonstration back)."""
         try:
             cur = self._db.execute(
                 "INSERT OR IGNORE INTO demos (demo_id, kind, action, state, sim_time, wall_time,"
-                " decision_id, teacher) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                " decision_id, teacher, episode) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     demo_id,
                     kind,
@@ -153,6 +160,7 @@ class DemoStore:
                     time.time(),
                     decision_id,
                     teacher,
+                    episode,
                 ),
             )
         except sqlite3.Error as exc:
@@ -248,15 +256,16 @@ def _history(db: sqlite3.Connection, after: int, limit: int) -> list[StoredDemo]
     rows = db.execute(
         "SELECT d.seq, demo_id, kind, action, state, d.sim_time, decision_id, teacher,"
         " forgotten_by IS NOT NULL, (SELECT old_action FROM edits e WHERE e.demo_id ="
-        " d.demo_id AND e.op = 'relabel' ORDER BY e.seq LIMIT 1)"
+        " d.demo_id AND e.op = 'relabel' ORDER BY e.seq LIMIT 1), episode, d.wall_time"
         " FROM demos d WHERE d.seq > ? ORDER BY d.seq LIMIT ?",
         (after, limit),
     ).fetchall()
     out = []
     for r in rows:
         edited = "forgotten" if r[8] else (f"relabelled from {r[9]}" if r[9] else "")
+        state = tuple(json.loads(r[4]))
         out.append(
-            StoredDemo(r[1], r[2], r[3], tuple(json.loads(r[4])), r[5], r[6], r[0], r[7], edited)
+            StoredDemo(r[1], r[2], r[3], state, r[5], r[6], r[0], r[7], edited, r[10], r[11])
         )
     return out
 

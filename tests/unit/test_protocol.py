@@ -426,3 +426,39 @@ def test_parsed_keys_are_cached_and_refused_keys_refused_every_time():
     assert Keys("s2").parse("flexmlfd/s2/robot/A/obs").owner == "A"
     with pytest.raises(ProtocolError, match="not under"):
         Keys("s2").parse(key)
+
+
+def test_zenoh_errors_on_opening_a_session_are_one_readable_line():
+    """Zenoh's own text names Rust source paths; the user gets what failed, where, and
+    what to try (real zenoh: a port already taken, a router that is not there)."""
+    import socket
+
+    from protocol.errors import TransportError
+    from protocol.session import SessionConfig
+    from protocol.transport import ZenohTransport
+
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    port = taken.getsockname()[1]
+    try:
+        with pytest.raises(TransportError) as info:
+            ZenohTransport(SessionConfig(listen=(f"tcp/127.0.0.1:{port}",), multicast=False))
+    finally:
+        taken.close()
+    text = str(info.value)
+    assert text == (
+        f"cannot listen on tcp/127.0.0.1:{port}: the address is in use (another router or "
+        "process listens there); choose another port with --listen"
+    )
+    absent = SessionConfig(
+        mode="client",
+        connect=("tcp/127.0.0.1:1",),
+        multicast=False,
+        extra=(("connect/timeout_ms", "500"),),
+    )
+    with pytest.raises(TransportError) as info:
+        ZenohTransport(absent)
+    text = str(info.value)
+    assert text.startswith("cannot reach a zenoh router at tcp/127.0.0.1:1 (gave up waiting)")
+    assert ".rs:" not in text and "\n" not in text
