@@ -142,6 +142,9 @@ class TreeMemory:
 COORDINATION = ("shared", "comm")
 
 
+REASONS = ("no_data", "far_from_data", "low_confidence", "nothing_new")
+
+
 def _per_robot(trials: list[dict[str, Any]], metric) -> list[float]:
     return [metric(r) for t in trials if t["ok"] for r in t["robots"].values()]
 
@@ -173,11 +176,26 @@ def aggregate(name: str, trials: list[dict[str, Any]]) -> dict[str, Any]:
         "learning_time": _mean_sd([t["learning_time"] for t in ok if t["learning_time"]]),
         "coordination_messages": _mean_sd(_per_robot(trials, coordination)),
         "eval_accuracy": _mean_sd(_per_robot(trials, accuracy)),
-        # wrong labels the scripted teacher gave on purpose, per robot (its mistake_rate)
+        # wrong labels the scripted teacher gave on purpose, per robot (its mistake_rate),
+        # and those the robots stored (the others reached a request no longer open)
         "wrong_labels": _mean_sd(
             [t["teacher"].get("wrong_labels", 0) / max(1, len(t["robots"])) for t in ok]
         ),
+        "wrong_labels_stored": _mean_sd(
+            _per_robot(trials, lambda r: r.get("wrong_labels_stored", 0))
+        ),
+        # where the requests go: per robot, by the robot's reason for asking, and how
+        # many of the answers named the action the robot had proposed
+        "requests_by_reason": _by_reason(trials, "requests_by_reason"),
+        "answered_as_proposed": _by_reason(trials, "answered_as_proposed"),
     }
+
+
+def _by_reason(trials: list[dict[str, Any]], field: str) -> dict[str, dict[str, float | None]]:
+    reasons = sorted({k for t in trials if t["ok"] for r in t["robots"].values()
+                      for k in r.get(field, {})})  # fmt: skip
+    return {k: _mean_sd(_per_robot(trials, lambda r, k=k: r.get(field, {}).get(k, 0)))
+            for k in reasons}  # fmt: skip
 
 
 def _fmt(stat: dict[str, Any], digits: int = 1, pct: bool = False) -> str:
@@ -197,16 +215,39 @@ def markdown(rows: list[dict[str, Any]], cfg: ExperimentConfig, command: str) ->
         " completed trials.",
         "",
         "| scenario | completed | requested demos | corrections | learning time (s) |"
-        " coordination msgs / eval episode | eval accuracy (%) | wrong labels given |",
-        "|---|---|---|---|---|---|---|---|",
+        " coordination msgs / eval episode | eval accuracy (%) | wrong labels given |"
+        " wrong labels stored |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['scenario']} | {r['completed']}/{r['trials']} | {_fmt(r['demonstrations'])}"
             f" | {_fmt(r['corrections'])} | {_fmt(r['learning_time'], 0)}"
             f" | {_fmt(r['coordination_messages'])} | {_fmt(r['eval_accuracy'], 1, pct=True)}"
-            f" | {_fmt(r['wrong_labels'])} |"
+            f" | {_fmt(r['wrong_labels'])} | {_fmt(r['wrong_labels_stored'])} |"
         )
+    lines += [
+        "",
+        "Where the requests go, per robot: requests by the robot's reason for asking, and"
+        " in brackets the answers that named the action the robot had proposed (it was"
+        " right, but unsure).",
+        "",
+        "| scenario | " + " | ".join(REASONS) + " |",
+        "|---|" + "---|" * len(REASONS),
+    ]
+    for r in rows:
+        cells = []
+        for reason in REASONS:
+            asked = r["requests_by_reason"].get(reason)
+            same = r["answered_as_proposed"].get(reason)
+            if asked is None or asked["mean"] is None:
+                cells.append("—")
+                continue
+            cells.append(
+                f"{asked['mean']:.1f} ({same['mean']:.1f})" if same and same["mean"] is not None
+                else f"{asked['mean']:.1f}"
+            )  # fmt: skip
+        lines.append(f"| {r['scenario']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

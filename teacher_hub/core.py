@@ -101,6 +101,9 @@ class HubCore:
         # as of then (the world sends truth and observations in the same steps)
         self.truth_at: dict[str, float] = {}
         self.unacked: dict[str, Demonstration] = {}
+        # per demonstration in flight: the request's reason, whether the answer named
+        # the robot's proposal, whether the teacher knew it wrong (scripted mistakes)
+        self._answer_notes: dict[str, tuple[str, bool, bool]] = {}
         self.edits = EditTracker(self.out, self.keys)
         self._demo_seq = itertools.count(1)
         self._demo_prefix = f"{hub_id}-{uuid.uuid4().hex[:8]}"
@@ -268,6 +271,7 @@ class HubCore:
             if current is not None and current.request_id == req.request_id:
                 return  # already known (recovered twice)
             view.requests += 1
+            view.asked[clip(req.reason, 32)] += 1
             self.evaluation.on_request_opened(view)
             view.request = req
             self._set_pending(
@@ -318,8 +322,13 @@ class HubCore:
 
     def _on_ack(self, view: RobotView, ack: DemoAck) -> None:
         sent = self.unacked.pop(ack.demo_id, None)
+        note = self._answer_notes.pop(ack.demo_id, None)
         if sent is None:
             return
+        if ack.stored and note is not None:
+            reason, as_proposed, wrong = note
+            view.as_proposed[reason] += as_proposed
+            view.wrong_stored += wrong
         if not ack.stored:
             view.refused += 1
             log.warning("robot %s refused %s: %s", view.robot_id, ack.demo_id, ack.error)
@@ -374,14 +383,24 @@ class HubCore:
         return f"{self._demo_prefix}-{next(self._demo_seq)}"
 
     def demonstrate(
-        self, robot_id: str, request_id: int, action: str, seen_at: float = -1.0
+        self,
+        robot_id: str,
+        request_id: int,
+        action: str,
+        seen_at: float = -1.0,
+        known_wrong: bool = False,
     ) -> bool:
         """Answer an open request about the robot's state at sim time ``seen_at`` (when
-        the teacher looked; -1: now). False (nothing sent) if it is no longer open."""
+        the teacher looked; -1: now). False (nothing sent) if it is no longer open.
+        ``known_wrong``: a scripted teacher's deliberate mistake, counted once stored."""
         req = self.pending.get(robot_id)
         if req is None or req.request_id != request_id:
             return False
         demo = Demonstration(self._new_demo_id(), "request", action, request_id, 0, seen_at)
+        asked = self.robots[robot_id].request
+        if asked is not None and asked.request_id == request_id:
+            note = (clip(asked.reason, 32), action == asked.proposed, known_wrong)
+            self._answer_notes[demo.demo_id] = note
         self.waits.append(self.now - req.opened_at)
         self._send(robot_id, demo)
         self._remove_pending(robot_id)
@@ -465,6 +484,9 @@ class HubCore:
                 "robot_reported_demos": status.n_demos if status else 0,
                 "robot_reported_corrections": status.n_corrections if status else 0,
                 "robot_refused": status.refused if status else 0,
+                "requests_by_reason": dict(v.asked),
+                "answered_as_proposed": dict(v.as_proposed),
+                "wrong_labels_stored": v.wrong_stored,
                 "waiting_time": v.waiting_time,
             }
         waits = np.array(self.waits) if self.waits else np.array([math.nan])

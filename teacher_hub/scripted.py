@@ -82,7 +82,8 @@ class ScriptedTeacher:
             accepted = consult(self.oracle, job.robot_id, truth, state)
             if accepted is not None:
                 action = self._perhaps_wrong(hub, job.robot_id, accepted)
-                hub.demonstrate(job.robot_id, job.request_id, action, seen_at)
+                wrong = action not in accepted
+                hub.demonstrate(job.robot_id, job.request_id, action, seen_at, wrong)
         elif hub.corrections_enabled:
             hub.correct(job.robot_id, job.decision_id, job.action)
         hub.publish_teacher_status()

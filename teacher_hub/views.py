@@ -42,6 +42,11 @@ class RobotView:
     corrections: int = 0  # acknowledged corrections
     refused: int = 0
     requests: int = 0
+    # requests by the robot's reason; answers naming the action the robot had proposed
+    # (it was right but unsure), by reason; acknowledged labels the teacher knew wrong
+    asked: Counter[str] = field(default_factory=Counter)
+    as_proposed: Counter[str] = field(default_factory=Counter)
+    wrong_stored: int = 0
     learned_at: float | None = None
     autonomous: Counter[str] = field(default_factory=Counter)  # "<phase>/ok", "<phase>/wrong"
     eval_requests: int = 0

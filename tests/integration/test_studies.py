@@ -79,5 +79,8 @@ def test_experiment_tabulates_trials_of_a_task(tmp_path):
     assert row["completed"] == 2, "both trials learned to completion"
     assert row["seeds"] == [1, 2]
     assert row["demonstrations"]["n"] == 4, "two robots in each of two trials"
-    assert "| task1 |" in (out / "results.md").read_text()
+    table = (out / "results.md").read_text()
+    assert table.count("| task1 |") == 2  # the results, and where the requests went
+    assert row["requests_by_reason"]["no_data"]["mean"] >= 1  # every robot's first request
+    assert row["wrong_labels_stored"]["mean"] == 0  # the fast teacher makes no mistakes
     assert (out / "results.png").stat().st_size > 10_000

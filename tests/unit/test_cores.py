@@ -313,6 +313,12 @@ def test_task1_learned_in_memory_with_the_scripted_teacher(tmp_path):
             assert r["learned"], rid
             assert r["demonstrations"] == s.robots[rid].agent.n_demos > 0
             assert r["demonstrations"] + r["corrections"] == len(s.robots[rid].store.all())
+            # every request is counted under its reason; an answer as proposed is one
+            assert sum(r["requests_by_reason"].values()) == r["requests"] > 0
+            assert set(r["requests_by_reason"]) <= {"no_data", "far_from_data", "low_confidence"}
+            assert r["requests_by_reason"].get("no_data", 0) >= 1  # the first one
+            proposed = sum(r["answered_as_proposed"].values())
+            assert 0 <= proposed <= r["demonstrations"] and r["wrong_labels_stored"] == 0
         acc = oracle_accuracy(s)
         assert all(a >= 0.95 for a in acc.values()), acc
         assert not math.isnan(summary["teacher"]["wait_mean"])
