@@ -59,6 +59,12 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the scripted teacher's model: fast, or human-like (docs/scenarios.md)",
     )
+    g.add_argument(
+        "--mistake-rate",
+        type=float,
+        default=None,
+        help="the scripted teacher's share of wrong labels (overrides its model's)",
+    )
     g.add_argument("--log-level", default="INFO", type=log_level, help=LOG_LEVEL_HELP)
 
 
@@ -70,6 +76,7 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         seed=args.seed,
         data_dir=args.data_dir,
         teacher_model=args.teacher_model,
+        mistake_rate=args.mistake_rate,
     )
     if args.router_endpoint:
         sc = dataclasses.replace(
@@ -88,6 +95,7 @@ def scenario_override_args(args: argparse.Namespace) -> list[str]:
         ("--data-dir", args.data_dir),
         ("--router-endpoint", args.router_endpoint),
         ("--teacher-model", args.teacher_model),
+        ("--mistake-rate", args.mistake_rate),
         ("--log-level", args.log_level),
     ):
         if value is not None:
@@ -217,6 +225,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         out_dir=args.out,
         trial_timeout=args.trial_timeout,
         teacher_model=args.teacher_model or "",
+        mistake_rate=args.mistake_rate,
     )
     report = run(cfg, stop_on_signals(), command="flexmlfd " + " ".join(sys.argv[1:]))
     print((Path(cfg.out_dir) / "results.md").read_text())
@@ -485,6 +494,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("fast", "human"),
         default=None,
         help="the scripted teacher's model for every trial (default: each scenario's own)",
+    )
+    p.add_argument(
+        "--mistake-rate",
+        type=float,
+        default=None,
+        help="the scripted teacher's share of wrong labels for every trial",
     )
     p.add_argument("--log-level", default="INFO", type=log_level, help=LOG_LEVEL_HELP)
     p.set_defaults(func=cmd_experiment)

@@ -38,12 +38,13 @@ class ExperimentConfig:
     out_dir: str = "results/experiment"
     trial_timeout: float = 900.0
     teacher_model: str = ""  # fast or human; "": each scenario's own
+    mistake_rate: float | None = None  # None: the teacher model's own
 
     def __post_init__(self) -> None:
         if not self.scenarios:
             raise ConfigError("scenarios", "name at least one scenario file")
         for path in self.scenarios:
-            load_scenario(path)  # a bad file fails here, naming its field
+            load_scenario(path, mistake_rate=self.mistake_rate)  # a bad file or rate fails here
         if self.trials < 1:
             raise ConfigError("trials", f"must be >= 1, got {self.trials}")
         if not 0 < self.speed <= 1000:
@@ -84,6 +85,8 @@ def run_trial(scenario: str, seed: int, out: Path, cfg: ExperimentConfig) -> dic
     ]
     if cfg.teacher_model:
         argv += ["--teacher-model", cfg.teacher_model]
+    if cfg.mistake_rate is not None:
+        argv += ["--mistake-rate", str(cfg.mistake_rate)]
     out.parent.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     with out.with_name(f"{out.name}-up.log").open("wb") as log:  # `up` clears ``out``
@@ -211,7 +214,9 @@ def markdown(rows: list[dict[str, Any]], cfg: ExperimentConfig, command: str) ->
         "",
         f"Speed factor {cfg.speed:g}; seeds {cfg.first_seed}..{cfg.first_seed + cfg.trials - 1}"
         " (one per trial, the same for every scenario); teacher model"
-        f" {cfg.teacher_model or 'as in each scenario'}. Per robot, mean ± sd over the"
+        f" {cfg.teacher_model or 'as in each scenario'}"
+        + (f", mistake rate {cfg.mistake_rate:g}" if cfg.mistake_rate is not None else "")
+        + ". Per robot, mean ± sd over the"
         " completed trials.",
         "",
         "| scenario | completed | requested demos | corrections | learning time (s) |"

@@ -89,3 +89,68 @@ def plot_confidence(data_dir: str | Path, out: str | Path | None = None) -> Path
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_teachers(runs: dict[str, Path], out: str | Path) -> Path:
+    """The same scenarios taught by several teachers (one ``flexmlfd experiment`` output
+    directory each, by label): demonstrations + corrections per robot and learning time,
+    mean ± sd, bars grouped by scenario. Only scenarios every run has are drawn."""
+    reports = {}
+    for label, path in runs.items():
+        f = Path(path) / "results.json"
+        if not f.is_file():
+            raise ConfigError("runs", f"no results.json in {path}")
+        reports[label] = {r["scenario"]: r for r in json.loads(f.read_text())["rows"]}
+    scenarios = [s for s in next(iter(reports.values())) if all(s in r for r in reports.values())]
+    if not scenarios:
+        raise ConfigError("runs", "the runs have no scenario in common")
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    width = 0.8 / len(reports)
+
+    def taught(r: dict[str, Any]) -> tuple[float | None, float | None]:
+        return _sum_stat(r, "demonstrations", "corrections")
+
+    def learning(r: dict[str, Any]) -> tuple[float | None, float | None]:
+        return r["learning_time"]["mean"], r["learning_time"]["sd"]
+
+    panels = (("demonstrations + corrections per robot", taught), ("learning time (s)", learning))
+    for ax, (title, stat) in zip(axes, panels, strict=True):
+        for i, (label, rows) in enumerate(reports.items()):
+            xs = [j + (i - (len(reports) - 1) / 2) * width for j in range(len(scenarios))]
+            means, sds = zip(*(stat(rows[s]) for s in scenarios), strict=True)
+            drawn = [m if m is not None else 0.0 for m in means]
+            bars = ax.bar(xs, drawn, width, yerr=[sd or 0.0 for sd in sds], capsize=3, label=label)
+            for bar, m, s in zip(bars, means, scenarios, strict=True):
+                done = f"{rows[s]['completed']}/{rows[s]['trials']}"
+                ax.annotate(
+                    "not run" if m is None else done,
+                    (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+                    ha="center", va="bottom", fontsize=7,
+                )  # fmt: skip
+        ax.set_xticks(range(len(scenarios)), scenarios)
+        ax.set_title(title, fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(
+        "The same scenarios and seeds, taught by different teachers (labels: trials completed)"
+    )
+    fig.tight_layout()
+    out = Path(out)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _sum_stat(row: dict[str, Any], *names: str) -> tuple[float | None, float | None]:
+    """Mean and sd of a sum of per-robot figures (sd: as if independent)."""
+    stats = [row[n] for n in names]
+    if any(s["mean"] is None for s in stats):
+        return None, None
+    return sum(s["mean"] for s in stats), sum(s["sd"] ** 2 for s in stats) ** 0.5
+
+
+if __name__ == "__main__":  # python -m deploy.figures OUT.png LABEL=DIR ...
+    import sys
+
+    target, *pairs = sys.argv[1:]
+    print(plot_teachers(dict(p.split("=", 1) for p in pairs), target))

@@ -667,9 +667,15 @@ def _connectable(listen: str) -> str:
 # -- loading ---------------------------------------------------------------------------------
 
 
-def load_scenario(path: str | Path, teacher_model: str | None = None, **overrides: Any) -> Scenario:
-    """Read and validate a scenario file; ``overrides`` replace top-level fields and
-    ``teacher_model`` the teacher's model (fast or human)."""
+def load_scenario(
+    path: str | Path,
+    teacher_model: str | None = None,
+    mistake_rate: float | None = None,
+    **overrides: Any,
+) -> Scenario:
+    """Read and validate a scenario file; ``overrides`` replace top-level fields,
+    ``teacher_model`` the teacher's model (fast or human) and ``mistake_rate`` its
+    share of wrong labels."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -680,6 +686,8 @@ def load_scenario(path: str | Path, teacher_model: str | None = None, **override
     data.update({k: v for k, v in overrides.items() if v is not None})
     if teacher_model is not None and isinstance(data.get("teacher"), dict):
         data["teacher"] = {**data["teacher"], "model": teacher_model}
+    if mistake_rate is not None and isinstance(data.get("teacher"), dict):
+        data["teacher"] = {**data["teacher"], "mistake_rate": mistake_rate}
     return scenario_from_dict(data)
 
 
