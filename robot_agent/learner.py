@@ -435,6 +435,9 @@ def _out_of_fold_proba(
     return proba
 
 
+RUNNER_UP_TIE = 1e-6  # probabilities this close to the runner-up's tie with it
+
+
 @dataclass(frozen=True, slots=True)
 class _Policy:
     """Everything ``decide`` reads, swapped in as one object at the end of ``fit``."""
@@ -722,9 +725,15 @@ class CBALearner(BaseEstimator):
             confidence = float(probs[i])
             probs[i] = -1.0
             j = int(probs.argmax())
+            row = p.thresholds[i]
+            # runner-ups tied with the best of them (saturated posteriors, all ≈ 0) name no
+            # boundary: take the most cautious, not whichever rounding put first
+            tied = np.flatnonzero(probs >= probs[j] - RUNNER_UP_TIE)
+            if len(tied) > 1:
+                j = int(tied[np.argmax([row[k] for k in tied])])
             action = p.classes[i]
             boundary = (action, p.classes[j])
-            threshold = p.thresholds[i][j]
+            threshold = row[j]
         if distance > p.distance_threshold:
             reason = Reason.FAR_FROM_DATA
         elif confidence <= threshold:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import pickle
 
@@ -485,3 +486,32 @@ def test_mean_nearest_neighbour_distance_over_distinct_states(points: list) -> N
     gaps = np.linalg.norm(distinct[:, None] - distinct[None], axis=2)
     np.fill_diagonal(gaps, np.inf)
     assert mean_nn == pytest.approx(gaps.min(axis=1).mean())
+
+
+def test_runner_ups_tied_at_zero_take_the_most_cautious_boundary() -> None:
+    """Deep inside a cluster a Gaussian mixture's posteriors saturate: the action at 1.0,
+    every other at 0.0. Which of those is the "runner-up" was rounding, so the threshold
+    flipped between readings of one state (Task 2 shared, human-like teacher, seed 6:
+    robot A asked and withdrew 327 times, each time before the teacher answered). Tied
+    runner-ups now name the boundary with the highest threshold, every time."""
+    X, y = clusters(np.array([[0.0, 0], [30, 0], [0, 30]]), per=8, noise=1.0, seed=2)
+    learner = CBALearner("gmm", random_state=0).fit(X, y)
+    names = learner._policy.classes
+    a = names.index(y[0])
+    table = [list(row) for row in learner._policy.thresholds]
+    for k in range(len(names)):
+        if k != a:
+            table[a][k] = 0.7
+    probs = learner._policy.proba((X[0] - learner.mean_) / learner.scale_)
+    probs[a] = -1.0
+    first = int(probs.argmax())  # the runner-up rounding picks: not the cautious one
+    cautious = next(k for k in range(len(names)) if k not in (a, first))
+    table[a][cautious] = 1.0
+    learner._policy = dataclasses.replace(
+        learner._policy, thresholds=tuple(tuple(row) for row in table)
+    )
+    rng = np.random.default_rng(5)
+    for reading in X[0] + rng.normal(0.0, 0.3, (20, 2)):
+        d = learner.decide(reading)
+        assert d.confidence == 1.0 and d.boundary == (names[a], names[cautious]), d
+        assert d.confidence_threshold == 1.0 and not d.autonomous
