@@ -25,7 +25,7 @@ from tests.fixtures.tmux import Tmux
 from world_sim.tasks.ballsort.oracles import task1
 from world_sim.tasks.ballsort.world import DEFAULT_RULES
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(1500)]
 
 TASK1 = "world_sim/tasks/ballsort/scenarios/task1.toml"
 LAG = 5.0  # wall seconds a person takes for every answer
@@ -36,6 +36,12 @@ SHOWN = re.compile(
 )
 QUEUED = re.compile(r"\b1\s+[AB]\s+#\d+\s+[\d.]+ s")  # the first row of the request queue
 ROUNDING = 0.006  # the screen shows two decimals
+
+
+def _selected(screen: str) -> str:
+    """The robot the screen's detail panel is about (the one Tab selected)."""
+    m = re.search(r"robot ([AB]) ─", screen)
+    return m.group(1) if m else ""
 
 
 def colour_read(r: float, g: float, b: float) -> str:
@@ -68,13 +74,16 @@ def test_a_person_with_a_5_s_lag_teaches_task1_through_the_terminal(
         tmux("new-session", "-d", "-s", tmux.target, "-x", "150", "-y", "45", command)
         tmux.wait_for(r"robot\s+mode", 60)
         sc = load_scenario(TASK1, session=session_name, data_dir=str(data))
-        deadline = time.monotonic() + 1500
+        deadline = time.monotonic() + 1200
         while not re.search(r"phase (evaluating|done)", tmux.screen()):
             assert time.monotonic() < deadline, tmux.screen()
             if not QUEUED.search(tmux.screen()):
                 tmux.wait_for(rf"phase (evaluating|done)|{QUEUED.pattern}", 120)
                 continue
+            before = tmux.screen()
             tmux("send-keys", "-t", tmux.target, "Tab")
+            # the screen redraws ten times a second: read it once it shows the new choice
+            wait_until(lambda b=before: _selected(tmux.screen()) != _selected(b), 2)
             shown = SHOWN.search(tmux.screen())
             if shown is None:
                 continue
