@@ -18,6 +18,7 @@ control it needs the hub's identity (``--zenoh-config deploy/zenoh/<fleet>/hub-h
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -71,18 +72,7 @@ def _line(rid: str, d: DemoRecord) -> str:
 
 
 def _as_json(rid: str, d: DemoRecord) -> str:
-    row = {
-        "robot": rid,
-        "seq": d.seq,
-        "demo_id": d.demo_id,
-        "kind": d.kind,
-        "action": d.action,
-        "teacher": d.teacher,
-        "sim_time": d.sim_time,
-        "state": dict(d.state),
-        "edited": d.edited,
-    }
-    return json.dumps(row)
+    return json.dumps({"robot": rid, **dataclasses.asdict(d), "state": dict(d.state)})
 
 
 def _find(rows: list[DemoRecord], rid: str, which: str) -> DemoRecord:

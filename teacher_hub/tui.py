@@ -582,13 +582,7 @@ class TeacherApp(App[dict]):
                 else "not known"
             )
             t.append(f"it decided {target.action} on: {state}", style="magenta")
-            verdict = self.teacher.verdicts.get((rid, target.decision_id))
-            if self.hints and verdict is not None and verdict.right_action:
-                ok = verdict.right_action == target.action
-                t.append(
-                    "  · oracle: right" if ok else f"  · oracle: {verdict.right_action}",
-                    style="green" if ok else "bold red",
-                )
+            t.append(self._verdict(rid, target.decision_id, target.action, "  · oracle: "))
             t.append("\n")
         if self.messages:
             severity, text = self.messages[-1]
@@ -737,13 +731,7 @@ class TeacherApp(App[dict]):
         last = view.last_autonomous
         if last is not None:
             text = Text(f"#{last.decision_id} {last.action} at t={last.at:.1f} s")
-            verdict = self.teacher.verdicts.get((rid, last.decision_id))
-            if self.hints and verdict is not None and verdict.right_action:
-                ok = verdict.right_action == last.action
-                text.append(
-                    "  ✓ right" if ok else f"  ✗ wrong: {verdict.right_action}",
-                    style="green" if ok else "bold red",
-                )
+            text.append(self._verdict(rid, last.decision_id, last.action, "  "))
             out.add_row("last autonomous", text)
         keys = Text()
         for i, a in enumerate(self.actions[rid][:MAX_ACTION_KEYS], 1):
@@ -751,6 +739,15 @@ class TeacherApp(App[dict]):
             keys.append(f" {a}   ")
         out.add_row("keys", keys)
         return out
+
+    def _verdict(self, rid: str, decision_id: int, action: str, prefix: str) -> Text:
+        """The oracle's verdict on an autonomous action, with hints on (else nothing)."""
+        verdict = self.teacher.verdicts.get((rid, decision_id))
+        if not (self.hints and verdict is not None and verdict.right_action):
+            return Text()
+        if verdict.right_action == action:
+            return Text(f"{prefix}✓ right", style="green")
+        return Text(f"{prefix}✗ wrong: {verdict.right_action}", style="bold red")
 
     def _events(self) -> Text:
         t = Text()
