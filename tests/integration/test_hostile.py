@@ -36,7 +36,14 @@ from tests.fixtures.processes import REPO, exit_code, free_port, wait_until
 pytestmark = pytest.mark.integration
 
 TASK1 = REPO / "world_sim/tasks/ballsort/scenarios/task1.toml"
-HUB_RSS_GROWTH_CAP_MB = 40.0  # the hub's resident memory may grow at most this much
+# The hub's resident memory may grow at most this much: what its inbox may hold by design
+# (64 MiB, protocol.transport.Inbox) and 16 MB of allocator slack. A flood decodes 30
+# truth maps of 4000 robots (about 2.4 MB of Python objects each, freed at once), and
+# how much of that the allocator keeps depends on timing: 2.5 to 47 MB across runs on
+# this machine. A table the flood could grow (3000 made-up robots, 4000 truths) is
+# ruled out by the exact counts below and by tests/unit/test_hostile.py (the hub keeps
+# state for the scenario's robots only), not by this figure.
+HUB_RSS_GROWTH_CAP_MB = 64.0 + 16.0
 GOOD = {"R": 200.0, "G": 40.0, "B": 30.0}
 
 
