@@ -23,7 +23,17 @@ from protocol.scenario import Scenario, load_scenario
 from protocol.session import SessionConfig, add_session_arguments, session_from_args
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
-LOG_LEVEL_HELP = "DEBUG, INFO (default), WARNING or ERROR"
+
+#: The common settings a shell may set once instead of on every command (docs/deploy.md);
+#: a flag given on the command line wins.
+ENV_ROUTER = "FLEXMLFD_ROUTER"
+ENV_DATA_DIR = "FLEXMLFD_DATA_DIR"
+ENV_LOG_LEVEL = "FLEXMLFD_LOG_LEVEL"
+LOG_LEVEL_HELP = f"DEBUG, INFO (default), WARNING or ERROR (env {ENV_LOG_LEVEL})"
+
+
+def _env(name: str, default: str | None = None) -> str | None:
+    return os.environ.get(name) or default
 
 
 def log_level(text: str) -> str:
@@ -47,11 +57,16 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--speed", type=float, default=None, help="simulation speed factor")
     g.add_argument("--seed", type=int, default=None, help="random seed")
-    g.add_argument("--data-dir", default=None, help="where databases, logs and the summary go")
+    g.add_argument(
+        "--data-dir",
+        default=_env(ENV_DATA_DIR),
+        help=f"where databases, logs and the summary go (env {ENV_DATA_DIR})",
+    )
     g.add_argument(
         "--router-endpoint",
-        default=None,
-        help="endpoint of the run's router (the scenario's network.router_listen)",
+        default=_env(ENV_ROUTER),
+        help=f"endpoint of the run's router (the scenario's network.router_listen; env "
+        f"{ENV_ROUTER})",
     )
     g.add_argument(
         "--teacher-model",
@@ -65,7 +80,9 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the scripted teacher's share of wrong labels (overrides its model's)",
     )
-    g.add_argument("--log-level", default="INFO", type=log_level, help=LOG_LEVEL_HELP)
+    g.add_argument(
+        "--log-level", default=_env(ENV_LOG_LEVEL, "INFO"), type=log_level, help=LOG_LEVEL_HELP
+    )
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
@@ -322,7 +339,7 @@ def cmd_list(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     setup_logging("list", args.log_level)
     stop_on_signals()
-    rows = list_session(_network(args, sc), Keys(sc.session), args.wait)
+    rows = list_session(_network(args, sc), Keys(sc.session), args.listen_for)
     return 0 if rows else 1
 
 
@@ -370,7 +387,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("router", help="run a zenoh router (needed across hosts)")
     add_session_arguments(p)
-    p.add_argument("--log-level", default="INFO", type=log_level, help=LOG_LEVEL_HELP)
+    p.add_argument(
+        "--log-level", default=_env(ENV_LOG_LEVEL, "INFO"), type=log_level, help=LOG_LEVEL_HELP
+    )
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("world", help="run the world simulator")
@@ -501,7 +520,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="the scripted teacher's share of wrong labels for every trial",
     )
-    p.add_argument("--log-level", default="INFO", type=log_level, help=LOG_LEVEL_HELP)
+    p.add_argument(
+        "--log-level", default=_env(ENV_LOG_LEVEL, "INFO"), type=log_level, help=LOG_LEVEL_HELP
+    )
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("check", help="validate a scenario file")
@@ -538,7 +559,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("list", help="who is in a live session: robots, hubs, the world")
     _scenario_arguments(p)
-    p.add_argument("--wait", type=float, default=2.0, help="wall seconds to listen (2)")
+    p.add_argument("--listen-for", type=float, default=2.0, help="wall seconds to listen (2)")
     add_session_arguments(p, with_session=False)
     p.set_defaults(func=cmd_list)
 
@@ -578,7 +599,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--max-sim-time", type=float, default=0.0, help="stop every trial there (a fixed budget)"
     )
-    p.add_argument("--log-level", default="INFO", type=log_level, help=LOG_LEVEL_HELP)
+    p.add_argument(
+        "--log-level", default=_env(ENV_LOG_LEVEL, "INFO"), type=log_level, help=LOG_LEVEL_HELP
+    )
     p.set_defaults(func=cmd_scale)
 
     p = sub.add_parser("acl", help="write TLS + access-control zenoh configs for a fleet")
@@ -587,8 +610,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_environment(parser: argparse.ArgumentParser) -> None:
+    """A bad value in the environment is named as such, not as a flag never given."""
+    level = os.environ.get(ENV_LOG_LEVEL)
+    if level and level.upper() not in LOG_LEVELS:
+        parser.error(f"{ENV_LOG_LEVEL}={level!r} is not one of {', '.join(LOG_LEVELS)}")
+    router = os.environ.get(ENV_ROUTER)
+    if router and "/" not in router:
+        parser.error(f"{ENV_ROUTER}={router!r} is not an endpoint like tcp/127.0.0.1:7447")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    _check_environment(parser)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

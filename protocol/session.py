@@ -11,7 +11,9 @@ from protocol.errors import ConfigError
 from protocol.keys import check_id
 
 MODES = ("peer", "client", "router")
-CLIENT_CONNECT_TIMEOUT_MS = 30_000
+#: Wall seconds a client waits for its router before it gives up (``--wait``): long enough
+#: for a router started a moment later, short enough that a wrong endpoint is seen at once.
+CLIENT_CONNECT_WAIT = 5.0
 
 
 @dataclass(frozen=True)
@@ -29,6 +31,9 @@ class SessionConfig:
     multicast: bool = True
     zenoh_config_file: str = ""
     extra: tuple[tuple[str, str], ...] = field(default=())
+    #: client mode: wall seconds to wait for the router (None: CLIENT_CONNECT_WAIT, or the
+    #: zenoh config file's own setting when there is a file)
+    connect_wait: float | None = None
 
     def __post_init__(self) -> None:
         try:
@@ -45,6 +50,17 @@ class SessionConfig:
             raise ConfigError("connect", "client mode needs at least one --connect endpoint")
         if self.zenoh_config_file and not Path(self.zenoh_config_file).is_file():
             raise ConfigError("zenoh_config_file", f"no such file {self.zenoh_config_file!r}")
+        if self.connect_wait is not None and not 0 < self.connect_wait <= 86_400:
+            raise ConfigError("wait", f"must be in (0, 86400] seconds, got {self.connect_wait}")
+
+    @property
+    def client_wait(self) -> float | None:
+        """Wall seconds a client waits for its router; None when a config file decides."""
+        if self.mode != "client":
+            return None
+        if self.connect_wait is not None:
+            return self.connect_wait
+        return None if self.zenoh_config_file else CLIENT_CONNECT_WAIT
 
     def to_zenoh(self):  # -> zenoh.Config (imported lazily: configs are built before any session)
         import zenoh
@@ -55,10 +71,10 @@ class SessionConfig:
             else zenoh.Config()
         )
         conf.insert_json5("mode", json.dumps(self.mode))
-        if self.mode == "client" and not self.zenoh_config_file:
-            # zenoh's clients fail at once when the router is not up yet; wait for it, so
+        if (wait := self.client_wait) is not None:
+            # zenoh's clients fail at once when the router is not up yet; wait a little, so
             # processes may start in any order (a file's own setting is left alone)
-            conf.insert_json5("connect/timeout_ms", json.dumps(CLIENT_CONNECT_TIMEOUT_MS))
+            conf.insert_json5("connect/timeout_ms", json.dumps(round(wait * 1000)))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         if self.listen:
@@ -101,6 +117,14 @@ def add_session_arguments(parser: argparse.ArgumentParser, with_session: bool = 
         metavar="FILE",
         help="zenoh JSON5 config file (TLS, auth) applied before the flags",
     )
+    g.add_argument(
+        "--wait",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help=f"as a client, how long to wait for the router before giving up "
+        f"(default {CLIENT_CONNECT_WAIT:g})",
+    )
 
 
 def session_from_args(args: argparse.Namespace, base: SessionConfig | None = None) -> SessionConfig:
@@ -117,4 +141,5 @@ def session_from_args(args: argparse.Namespace, base: SessionConfig | None = Non
         multicast=base.multicast and not args.no_multicast,
         zenoh_config_file=args.zenoh_config or base.zenoh_config_file,
         extra=base.extra,
+        connect_wait=args.wait if args.wait is not None else base.connect_wait,
     )

@@ -155,9 +155,10 @@ def describe_open_error(text: str, config: SessionConfig) -> str:
         )
     if m := _UNREACHABLE.search(text):
         endpoints = ", ".join(config.connect) or re.sub(r"Single\((.*?)\)", r"\1", m.group(1))
+        waited = f" after {config.client_wait:g} s" if config.client_wait else ""
         return (
-            f"cannot reach a zenoh router at {endpoints} (gave up waiting): is `flexmlfd "
-            "router` running there, and is --connect right?"
+            f"cannot reach a zenoh router at {endpoints} (gave up{waited}): is `flexmlfd "
+            "router` running there, and is --connect right? (--wait SECONDS waits longer)"
         )
     return f"cannot open a zenoh session: {text}"
 

@@ -58,7 +58,7 @@ def test_echo_list_and_hz_read_a_live_session(tmp_path, session_name, processes)
     assert re.match(r"robot/B/status  t=[\d.]+ status from B: mode=\w+ ", pretty), pretty
 
     # list: both robots with their mode, the hub and the world
-    listed = _cli("list", args, "--wait", "3")
+    listed = _cli("list", args, "--listen-for", "3")
     for rid in ("A", "B"):
         mode = r"(starting|autonomous|waiting|taught|held)"
         assert re.search(rf"^robot +{rid} +online +{mode} +demos \d+", listed, re.M), listed

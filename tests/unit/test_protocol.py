@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import contextlib
 import math
+import time
 
 import msgpack
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from protocol.errors import ProtocolError
+from protocol.errors import ConfigError, ProtocolError
 from protocol.keys import KeyKind, Keys, ParsedKey
 from protocol.messages import (
     PROTOCOL_VERSION,
@@ -36,6 +37,7 @@ from protocol.messages import (
     encode,
     message_types,
 )
+from protocol.session import CLIENT_CONNECT_WAIT, SessionConfig
 
 EXAMPLES = [
     Clock(speed=10.0, episode=3, rejected=0),
@@ -434,7 +436,6 @@ def test_zenoh_errors_on_opening_a_session_are_one_readable_line():
     import socket
 
     from protocol.errors import TransportError
-    from protocol.session import SessionConfig
     from protocol.transport import ZenohTransport
 
     taken = socket.socket()
@@ -452,13 +453,29 @@ def test_zenoh_errors_on_opening_a_session_are_one_readable_line():
         "process listens there); choose another port with --listen"
     )
     absent = SessionConfig(
-        mode="client",
-        connect=("tcp/127.0.0.1:1",),
-        multicast=False,
-        extra=(("connect/timeout_ms", "500"),),
+        mode="client", connect=("tcp/127.0.0.1:1",), multicast=False, connect_wait=0.5
     )
+    started = time.monotonic()
     with pytest.raises(TransportError) as info:
         ZenohTransport(absent)
+    assert time.monotonic() - started < 3, "the client gave up after its --wait"
     text = str(info.value)
-    assert text.startswith("cannot reach a zenoh router at tcp/127.0.0.1:1 (gave up waiting)")
+    assert text.startswith("cannot reach a zenoh router at tcp/127.0.0.1:1 (gave up after 0.5 s)")
+    assert "--wait SECONDS" in text
     assert ".rs:" not in text and "\n" not in text
+
+
+def test_a_client_waits_for_its_router_by_default_and_a_config_file_decides_its_own(tmp_path):
+    client = SessionConfig(mode="client", connect=("tcp/127.0.0.1:1",))
+    assert client.client_wait == CLIENT_CONNECT_WAIT
+    assert SessionConfig(mode="peer").client_wait is None
+    conf = tmp_path / "client.json5"
+    conf.write_text("{}")
+    from_file = SessionConfig(mode="client", connect=("tcp/h:1",), zenoh_config_file=str(conf))
+    assert from_file.client_wait is None
+    told = SessionConfig(
+        mode="client", connect=("tcp/h:1",), zenoh_config_file=str(conf), connect_wait=60
+    )
+    assert told.client_wait == 60
+    with pytest.raises(ConfigError, match=r"^wait: "):
+        SessionConfig(mode="client", connect=("tcp/h:1",), connect_wait=0)
