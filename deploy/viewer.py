@@ -4,8 +4,10 @@ It subscribes to every key of a session (``flexmlfd/<session>/**``) and to its l
 tokens, decodes every sample with the protocol's strict codec and logs, on the simulation
 clock (timeline ``sim_time``), the world in 2D, each robot's mind (confidence and distance
 against their thresholds, mode, action, counts), the teacher (queue, who is served, busy
-share, request waiting times) and the traffic itself (messages and bytes per key and per
-message type). A malformed sample becomes a "rejected message" event and a counter.
+share, request waiting times), the traffic itself (messages and bytes per key and per
+message type), every message decoded (``messages/...``, text) and each request's life
+(``requests/<robot>``, a table: opened, answered by which demonstration, stored, closed).
+A malformed sample becomes a "rejected message" event and a counter.
 
 Zenoh callbacks only push samples onto :class:`protocol.transport.Inbox` queues; the
 main thread decodes and logs (zenoh's callbacks must not block or call zenoh). The bridge
@@ -44,7 +46,9 @@ from protocol.messages import (
     Clock,
     CommMessage,
     DemoAck,
+    DemoEdit,
     Demonstration,
+    EditAck,
     Envelope,
     GroundTruth,
     Message,
@@ -81,6 +85,8 @@ EXPECTED: Mapping[KeyKind, type[Message] | None] = {
     KeyKind.REQUEST: Request,
     KeyKind.DEMO: Demonstration,
     KeyKind.ACK: DemoAck,
+    KeyKind.EDIT: DemoEdit,
+    KeyKind.EDIT_ACK: EditAck,
     KeyKind.TEACHER: TeacherStatus,
     KeyKind.CLOCK: Clock,
     KeyKind.SNAPSHOT: WorldSnapshot,
@@ -93,7 +99,15 @@ EXPECTED: Mapping[KeyKind, type[Message] | None] = {
 }
 #: Keys a robot publishes: the envelope's sender must be that robot.
 ROBOT_SENT = frozenset(
-    {KeyKind.ACT, KeyKind.STATUS, KeyKind.REQUEST, KeyKind.ACK, KeyKind.SHARED, KeyKind.COMM}
+    {
+        KeyKind.ACT,
+        KeyKind.STATUS,
+        KeyKind.REQUEST,
+        KeyKind.ACK,
+        KeyKind.EDIT_ACK,
+        KeyKind.SHARED,
+        KeyKind.COMM,
+    }
 )
 #: What a robot's status reports as sent and the recording compares with what arrived.
 DELIVERY_TYPES = ("status", "act", "request", "ack", "shared", "comm")
@@ -109,10 +123,44 @@ WORLD_SENT = frozenset(
     }
 )
 
+#: Kinds sent every step or more often: their decoded payload is logged at most once per
+#: PAYLOAD_SAMPLE_PERIOD simulated seconds per key; every other kind, each message.
+SAMPLED_PAYLOADS = frozenset(
+    {
+        KeyKind.OBS,
+        KeyKind.ACT,
+        KeyKind.ACT_DONE,
+        KeyKind.STATUS,
+        KeyKind.TEACHER,
+        KeyKind.CLOCK,
+        KeyKind.SNAPSHOT,
+        KeyKind.GROUND_TRUTH,
+        KeyKind.ACT_TRUTH,
+    }
+)
+PAYLOAD_SAMPLE_PERIOD = 1.0
+MAX_PAYLOAD_TEXT = 4000  # characters of one decoded payload kept in the recording
+MAX_REQUEST_LINKS = 4096  # demo id -> request id, per robot, for the acks (oldest dropped)
+
 SERIES = {
     "value": (70, 150, 255),
     "threshold": (255, 120, 60),
 }
+
+
+def _bounded_put(table: dict, key: Any, value: Any) -> None:
+    """Insert, dropping the oldest entry beyond MAX_REQUEST_LINKS."""
+    table[key] = value
+    if len(table) > MAX_REQUEST_LINKS:
+        del table[next(iter(table))]
+
+
+def payload_text(body: Message) -> str:
+    """A decoded message body as one line of JSON, cut at MAX_PAYLOAD_TEXT characters."""
+    text = json.dumps(body.to_wire(), default=str, separators=(", ", ": "))
+    if len(text) > MAX_PAYLOAD_TEXT:
+        return f"{text[:MAX_PAYLOAD_TEXT]}… ({len(text)} characters)"
+    return text
 
 
 def has_display() -> bool:
@@ -262,6 +310,12 @@ def build_blueprint(
         rrb.TimeSeriesView(origin="traffic/byte_rate/type", name="bytes/s by type"),
         rrb.TimeSeriesView(origin="traffic/count/key", name="messages by key"),
         rrb.TimeSeriesView(origin="viewer", name="viewer load"),
+        rrb.TextLogView(origin="messages", name="messages, decoded"),
+        rrb.DataframeView(
+            origin="requests",
+            name="requests and their demonstrations",
+            query=rrb.archetypes.DataframeQuery(timeline=TIMELINE, auto_scroll=True),
+        ),
         *[
             rrb.TimeSeriesView(origin=f"robots/{rid}/delivery", name=f"{rid}: sent vs received")
             for rid in robot_ids
@@ -342,6 +396,9 @@ class _RobotView:
     online: bool = False
     received: Counter[str] = field(default_factory=Counter)  # accepted, by type
     open_requests: dict[int, float] = field(default_factory=dict)  # request id -> opened at
+    request_of_demo: dict[str, int] = field(default_factory=dict)  # demo id -> request id
+    # acks that arrived before their demonstration (robot and hub publish independently)
+    early_acks: dict[str, DemoAck] = field(default_factory=dict)
 
 
 @dataclass
@@ -384,6 +441,7 @@ class ViewerBridge:
             Counter(),
         )
         self._seen_valid: set[str] = set()
+        self._payload_logged: dict[str, float] = {}  # sampled key -> time of its last payload
         self._last: dict[str, Any] = {}  # entity -> what was logged there last (see _changed)
         self._unknown_worlds: set[str] = set()
         self._drawing = task_drawing(scenario)
@@ -555,6 +613,7 @@ class ViewerBridge:
             self._early_presence.clear()
             self._at(env.time)
         try:
+            self._log_payload(key, parsed, env)
             self._dispatch(parsed, env, fetched)
         except Exception as exc:  # a well-formed message we cannot draw must not stop us
             log.warning("cannot show %s on %s: %s", env.body.TYPE, key, exc, exc_info=True)
@@ -576,6 +635,38 @@ class ViewerBridge:
                 level="WARN",
             )
             self.rec.log("log/rejected", rr.TextLog(f"{where}: {reason}", level="WARN"))
+
+    def _log_payload(self, key: str, parsed: ParsedKey, env: Envelope) -> None:
+        """The message itself, decoded, under ``messages/<owner>/<kind>`` (high-rate kinds
+        sampled, see SAMPLED_PAYLOADS)."""
+        if parsed.kind in SAMPLED_PAYLOADS:
+            last = self._payload_logged.get(key)
+            if last is None and len(self._payload_logged) >= MAX_KEYS:
+                return
+            if last is not None and 0 <= env.time - last < PAYLOAD_SAMPLE_PERIOD:
+                return
+            self._payload_logged[key] = env.time
+        entity = "/".join(("messages", *filter(None, (parsed.owner, parsed.kind.value))))
+        self.rec.log(
+            entity,
+            rr.TextLog(f"{env.body.TYPE} from {env.sender}: {payload_text(env.body)}"),
+        )
+
+    def _request_row(self, rid: str, request_id: int, event: str, text: str, **values) -> None:
+        """One row of ``requests/<robot>``: what happened to request #id, as a table.
+
+        Logged at the newest time seen, as events are: the hub's clock and the robot's
+        differ by a step, and a demonstration must not appear after its acknowledgement.
+        """
+        columns = {"request_id": request_id, "event": event, **values}
+        now = self._now
+        self.rec.set_time(TIMELINE, duration=self.time)
+        self.rec.log(
+            f"requests/{rid}",
+            rr.TextLog(f"#{request_id} {event}: {text}"),
+            rr.AnyValues(**{k: [v] for k, v in columns.items()}),
+        )
+        self.rec.set_time(TIMELINE, duration=now)
 
     def _dispatch(self, parsed: ParsedKey, env: Envelope, fetched: bool) -> None:
         kind, owner, body = parsed.kind, parsed.owner, env.body
@@ -681,14 +772,28 @@ class ViewerBridge:
                     f"{r.proposed or '—'}, confidence {r.confidence:.2f}",
                     entity=entity,
                 )
+                state = ", ".join(f"{n}={v:g}" for n, v in zip(r.features, r.state, strict=False))
+                self._request_row(
+                    rid,
+                    r.request_id,
+                    "opened",
+                    f"{r.reason}; proposed {r.proposed or '—'}; {state}",
+                    reason=r.reason,
+                    action=r.proposed,
+                    confidence=r.confidence,
+                )
             return
         view.open_requests.pop(r.request_id, None)
         if r.reason == "answered":
             wait = max(0.0, t - r.opened_at)
             self.rec.log(f"teacher/waits/{rid}", rr.Scalars(wait))
             self._event(f"{rid} request #{r.request_id} answered after {wait:.2f} s", entity=entity)
+            self._request_row(
+                rid, r.request_id, "closed", f"answered after {wait:.2f} s", wait=wait
+            )
         else:
             self._event(f"{rid} request #{r.request_id} {r.reason}", entity=entity)
+            self._request_row(rid, r.request_id, "closed", r.reason, reason=r.reason)
 
     def _on_demo(self, rid: str, d: Demonstration) -> None:
         what = (
@@ -697,9 +802,38 @@ class ViewerBridge:
             else f"correction {d.action} of decision {d.decision_id}"
         )
         self._event(f"teacher -> {rid}: {what}", entity=f"robots/{rid}/events")
+        if d.kind == "request":
+            view = self._robot(rid)
+            _bounded_put(view.request_of_demo, d.demo_id, d.request_id)
+            self._request_row(
+                rid,
+                d.request_id,
+                "demonstration",
+                f"{d.action} ({d.demo_id})",
+                action=d.action,
+                demo_id=d.demo_id,
+            )
+            if (ack := view.early_acks.pop(d.demo_id, None)) is not None:
+                self._ack_row(rid, ack)
+
+    def _ack_row(self, rid: str, a: DemoAck) -> None:
+        request_id = self._robot(rid).request_of_demo.pop(a.demo_id, None)
+        if request_id is None:
+            _bounded_put(self._robot(rid).early_acks, a.demo_id, a)
+            return
+        self._request_row(
+            rid,
+            request_id,
+            "stored" if a.stored else "refused",
+            f"{a.action} (policy of {a.n_demos})" if a.stored else a.error,
+            action=a.action,
+            demo_id=a.demo_id,
+        )
 
     def _on_ack(self, rid: str, a: DemoAck) -> None:
         kind = "demonstration" if a.kind == "request" else a.kind
+        if a.kind == "request":
+            self._ack_row(rid, a)
         if a.stored:
             self._event(
                 f"{rid} stored {kind} {a.action} (policy of {a.n_demos})",

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import signal
 import subprocess
@@ -26,7 +27,10 @@ from protocol.messages import (
     Clock,
     CommMessage,
     DemoAck,
+    DemoEdit,
     Demonstration,
+    EditAck,
+    Observation,
     Request,
     SharedUpdate,
     Status,
@@ -360,6 +364,16 @@ def test_view_attaches_to_a_running_session_and_records_it(tmp_path, session_nam
     assert stored and any(e.startswith("teacher -> ") for e in events)
     assert any("phase learning -> evaluating" in e for e in events)
     assert not any(e.startswith("rejected message") for e in events)
+    # ... and read: the decoded demonstrations, and each answered request's life in its table
+    demos = [t for rid in ("A", "B") for t in texts(rows, f"/messages/{rid}/demo")]
+    assert len(demos) >= len(stored) and all(t.startswith("demo from hub: {") for t in demos)
+    for rid in ("A", "B"):
+        life = [(row["request_id"][0], row["event"][0], t) for t, row in rows[f"/requests/{rid}"]]
+        answered = {i for i, event, _ in life if event == "demonstration"}
+        assert answered, rid
+        for request_id in answered:  # perhaps opened before the viewer joined; the rest is there
+            seen = {event for i, event, _ in life if i == request_id}
+            assert {"demonstration", "stored", "closed"} <= seen, (rid, request_id, life)
 
     # traffic: the bridge's counts against what each robot says it sent
     names = static["/robots/A/delivery"]["SeriesLines:names"]
@@ -458,3 +472,58 @@ def test_view_logs_a_malformed_message_and_keeps_running(tmp_path, session_name,
     assert rows["/robots/A/confidence/value"][0][0] == pytest.approx(12.5)
     assert scalars(rows, "/traffic/count/key/robot/A/status")[-1] == [float(len(garbage) + 1)]
     assert scalars(rows, "/traffic/count/type/rejected")[-1] == [float(len(garbage))]
+
+
+def test_bridge_records_every_message_decoded_and_each_requests_life(scenario, tmp_path):
+    """Reading the traffic, not only counting it: each message kind's decoded payload under
+    messages/<owner>/<kind> (high-rate kinds once per simulated second), and a request's
+    opening, its demonstration, the robot's ack and its closing as rows of one table."""
+    r = _Recorder(scenario, tmp_path / "unit.rrd")
+    k = r.keys
+    opened = Request(
+        7, True, "low_confidence", ("R", "G"), (1.0, 0.5), ("SortLeft",), "Wait", 0.2, 2.2
+    )
+    r.put(k.request("A"), opened, "A", 2, 2.2)
+    r.put(k.demo("A"), Demonstration("d1", "request", "SortLeft", 7, 0, 2.2), "hub", 1, 3.0)
+    r.put(k.ack("A"), DemoAck("d1", "request", True, "", "SortLeft", (1.0, 0.5), 5), "A", 3, 3.1)
+    closed = Request(7, False, "answered", ("R", "G"), (1.0, 0.5), ("SortLeft",), "Wait", 0.2, 2.2)
+    r.put(k.request("A"), closed, "A", 4, 3.7)
+    r.put(k.comm("B", "TellEmpty"), CommMessage("TellEmpty", {"Empty": 1.0}, 1), "B", 1, 4.1)
+    # the robot's ack may overtake the hub's demonstration (two publishers, no common order)
+    r.put(k.ack("A"), DemoAck("d2", "request", True, "", "Wait", (0.0, 0.0), 6), "A", 6, 4.5)
+    r.put(k.demo("A"), Demonstration("d2", "request", "Wait", 8, 0, 4.2), "hub", 3, 4.6)
+    r.put(k.edit("A"), DemoEdit("e1", "forget", "d1", ""), "hub", 2, 5.0)
+    r.put(k.edit_ack("A"), EditAck("e1", "forget", "d1", True, "", "", 4), "A", 5, 5.2)
+    for i in range(40):  # 10 simulated seconds of observations at 4 Hz
+        r.put(k.obs("A"), Observation({"R": 200.0 + i}, 1), "world", i + 1, 6.0 + 0.25 * i)
+    rows, _ = r.read()
+
+    requests = texts(rows, "/messages/A/request")
+    assert len(requests) == 2 and all(t.startswith("request from A: {") for t in requests)
+    assert '"request_id": 7' in requests[0] and '"features": ["R", "G"]' in requests[0]
+    assert texts(rows, "/messages/A/demo")[0] == (
+        'demo from hub: {"demo_id": "d1", "kind": "request", "action": "SortLeft", '
+        '"request_id": 7, "decision_id": 0, "seen_at": 2.2}'
+    )
+    assert '"n_demos": 5' in texts(rows, "/messages/A/ack")[0]
+    assert texts(rows, "/messages/B/comm") == [
+        'comm from B: {"action": "TellEmpty", "values": {"Empty": 1.0}, "episode": 1}'
+    ]
+    assert '"op": "forget"' in texts(rows, "/messages/A/edit")[0]
+    assert '"applied": true' in texts(rows, "/messages/A/edit/ack")[0]
+    sampled = [t for t, _ in rows["/messages/A/obs"]]
+    assert len(sampled) == 10 and all(b - a >= 1.0 for a, b in itertools.pairwise(sampled))
+
+    life = rows["/requests/A"]
+    assert [(row["request_id"][0], row["event"][0]) for _, row in life] == [
+        (7, "opened"),
+        (7, "demonstration"),
+        (7, "stored"),
+        (7, "closed"),
+        (8, "demonstration"),
+        (8, "stored"),
+    ]
+    assert texts(rows, "/requests/A")[0] == "#7 opened: low_confidence; proposed Wait; R=1, G=0.5"
+    assert life[1][1]["action"] == ["SortLeft"]
+    assert texts(rows, "/requests/A")[3] == "#7 closed: answered after 1.50 s"
+    assert r.bridge.traffic.rejected == 0 and r.bridge.internal_errors == 0
