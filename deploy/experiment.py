@@ -257,34 +257,10 @@ def markdown(rows: list[dict[str, Any]], cfg: ExperimentConfig, command: str) ->
 
 
 def plot(rows: list[dict[str, Any]], out: Path) -> Path:
-    import matplotlib
+    """results.png beside results.md (deploy.figures.experiment_figure)."""
+    from deploy.figures import experiment_figure, save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = [r["scenario"] for r in rows]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
-    panels = (
-        ("demonstrations + corrections per robot", ("demonstrations", "corrections")),
-        ("coordination messages per robot per eval episode", ("coordination_messages",)),
-        ("learning time (s)", ("learning_time",)),
-    )
-    for ax, (title, keys) in zip(axes, panels, strict=True):
-        bottom = [0.0] * len(rows)
-        for key in keys:
-            means = [r[key]["mean"] or 0.0 for r in rows]
-            sds = [r[key]["sd"] or 0.0 for r in rows]
-            ax.bar(names, means, yerr=sds, bottom=bottom, capsize=3, label=key)
-            bottom = [b + m for b, m in zip(bottom, means, strict=True)]
-        ax.set_title(title, fontsize=10)
-        ax.tick_params(axis="x", rotation=30)
-        if len(keys) > 1:
-            ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = out / "results.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(experiment_figure(rows), out / "results.png")
 
 
 def run(cfg: ExperimentConfig, stop: threading.Event | None = None, command: str = "") -> dict:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -11,6 +12,7 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only: no display is needed or wanted
 import matplotlib.pyplot as plt
+from matplotlib.figure import Figure
 
 from protocol.errors import ConfigError
 
@@ -92,9 +94,15 @@ def plot_confidence(data_dir: str | Path, out: str | Path | None = None) -> Path
 
 
 def plot_teachers(runs: dict[str, Path], out: str | Path) -> Path:
+    """:func:`teachers_figure`, saved to ``out``."""
+    return save(teachers_figure(runs), out)
+
+
+def teachers_figure(runs: dict[str, Path]) -> Figure:
     """The same scenarios taught by several teachers (one ``flexmlfd experiment`` output
     directory each, by label): demonstrations + corrections per robot and learning time,
-    mean ± sd, bars grouped by scenario. Only scenarios every run has are drawn."""
+    mean ± sd, bars grouped by scenario. Only scenarios every run has are drawn; a teacher
+    with no measured value for one gets no bar there but a "no data" label."""
     reports = {}
     for label, path in runs.items():
         f = Path(path) / "results.json"
@@ -115,18 +123,20 @@ def plot_teachers(runs: dict[str, Path], out: str | Path) -> Path:
 
     panels = (("demonstrations + corrections per robot", taught), ("learning time (s)", learning))
     for ax, (title, stat) in zip(axes, panels, strict=True):
+        tops: list[float] = []
         for i, (label, rows) in enumerate(reports.items()):
             xs = [j + (i - (len(reports) - 1) / 2) * width for j in range(len(scenarios))]
             means, sds = zip(*(stat(rows[s]) for s in scenarios), strict=True)
-            drawn = [m if m is not None else 0.0 for m in means]
-            bars = ax.bar(xs, drawn, width, yerr=[sd or 0.0 for sd in sds], capsize=3, label=label)
-            for bar, m, s in zip(bars, means, scenarios, strict=True):
+            heights = [m if m is not None else math.nan for m in means]  # nan: no bar
+            ax.bar(xs, heights, width, yerr=[sd or 0.0 for sd in sds], capsize=3, label=label)
+            for x, m, sd, s in zip(xs, means, sds, scenarios, strict=True):
                 done = f"{rows[s]['completed']}/{rows[s]['trials']}"
+                tops.append(0.0 if m is None else m + (sd or 0.0))
                 ax.annotate(
-                    "not run" if m is None else done,
-                    (bar.get_x() + bar.get_width() / 2, bar.get_height()),
-                    ha="center", va="bottom", fontsize=7,
+                    f"no data ({done})" if m is None else done,
+                    (x, tops[-1]), ha="center", va="bottom", fontsize=7,
                 )  # fmt: skip
+        _from_zero(ax, max(tops, default=0.0))
         ax.set_xticks(range(len(scenarios)), scenarios)
         ax.set_title(title, fontsize=10)
         ax.grid(axis="y", alpha=0.3)
@@ -135,10 +145,61 @@ def plot_teachers(runs: dict[str, Path], out: str | Path) -> Path:
         "The same scenarios and seeds, taught by different teachers (labels: trials completed)"
     )
     fig.tight_layout()
+    return fig
+
+
+EXPERIMENT_PANELS = (
+    ("demonstrations + corrections per robot", ("demonstrations", "corrections")),
+    ("coordination messages per robot per eval episode", ("coordination_messages",)),
+    ("learning time (s)", ("learning_time",)),
+)
+
+
+def experiment_figure(rows: list[dict[str, Any]]) -> Figure:
+    """One ``flexmlfd experiment``'s scenarios side by side, mean ± sd per panel, each bar
+    labelled with its trials completed. A scenario with no measured value gets no bar but
+    a "no data" label (an empty bar would read as a measured zero), and an axis whose
+    values are all zero still runs from 0 to 1."""
+    names = [r["scenario"] for r in rows]
+    fig, axes = plt.subplots(1, len(EXPERIMENT_PANELS), figsize=(13, 4))
+    for ax, (title, keys) in zip(axes, EXPERIMENT_PANELS, strict=True):
+        top = [0.0] * len(rows)
+        measured = [all(r[k]["mean"] is not None for k in keys) for r in rows]
+        drawn = [i for i, ok in enumerate(measured) if ok]
+        for key in keys:
+            means = [rows[i][key]["mean"] for i in drawn]
+            sds = [rows[i][key]["sd"] or 0.0 for i in drawn]
+            ax.bar(drawn, means, yerr=sds, bottom=[top[i] for i in drawn], capsize=3, label=key)
+            for i, m, sd in zip(drawn, means, sds, strict=True):
+                top[i] += m + (sd if key == keys[-1] else 0.0)
+        for i, r in enumerate(rows):
+            done = f"{r['completed']}/{r['trials']}"
+            ax.annotate(
+                done if measured[i] else f"no data ({done})",
+                (i, top[i]), ha="center", va="bottom", fontsize=7,
+            )  # fmt: skip
+        ax.set_xticks(range(len(rows)), names, rotation=30, ha="right")
+        ax.set_title(title, fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+        _from_zero(ax, max(top, default=0.0))
+        if len(keys) > 1:
+            ax.legend(fontsize=8)
+    fig.suptitle("per scenario, mean ± sd (labels: trials completed)", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def save(fig: Figure, out: str | Path) -> Path:
     out = Path(out)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def _from_zero(ax, highest: float) -> None:
+    """Counts and times are never negative: the axis starts at 0, with room for the
+    labels above the highest bar, and 0..1 when everything is 0."""
+    ax.set_ylim(0.0, highest * 1.12 if highest > 0 else 1.0)
 
 
 def _sum_stat(row: dict[str, Any], *names: str) -> tuple[float | None, float | None]:
