@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from rich.console import Console
+from rich.console import Console, RenderableType
+from rich.measure import Measurement
 from rich.table import Table
 
 from protocol.messages import Status, TeacherStatus
@@ -53,7 +54,34 @@ def progress_table(
     return t
 
 
+#: Widest table printed unwrapped into a file or a pipe (wider ones wrap there too).
+MAX_FILE_WIDTH = 400
+
+
+def print_unwrapped(console: Console, renderable: RenderableType) -> None:
+    """Print ``renderable``: on a terminal fitted to its width; into a file or a pipe at
+    its natural width. Rich assumes 80 columns where there is no terminal, so the
+    summary of a hub whose output goes to a log or a pipe (a launcher's child, a
+    process stopped by SIGTERM from a supervisor) came out squashed: wrapped headers,
+    truncated columns."""
+    if console.is_terminal:
+        console.print(renderable)
+        return
+    if isinstance(renderable, str):
+        console.print(renderable, soft_wrap=True)  # one line, however long
+        return
+    options = console.options.update(max_width=MAX_FILE_WIDTH)
+    natural = Measurement.get(console, options, renderable).maximum
+    previous = console.width  # print(width=) cannot widen past it; the console's own can
+    console.width = max(natural, previous)
+    try:
+        console.print(renderable)
+    finally:
+        console.width = previous
+
+
 def print_summary(summary: dict[str, Any], console: Console | None = None) -> None:
+    """The run's result as two tables and a line (``summary`` as the hub writes it)."""
     console = console or Console()
     t = Table(
         title=f"{summary['scenario']} (session {summary['session']}): "
@@ -90,8 +118,9 @@ def print_summary(summary: dict[str, Any], console: Console | None = None) -> No
             str(r["rejected"]),
         )
         sent.add_row(rid, *(str(msgs.get(k, 0)) for k in kinds))
-    console.print(t)
-    console.print(sent)
+    print_unwrapped(console, t)
+    if kinds:  # a run stopped before any robot reported has no messages to show
+        print_unwrapped(console, sent)
     tea = summary["teacher"]
     lt = summary["learning_time"]
     wait = (
@@ -99,8 +128,9 @@ def print_summary(summary: dict[str, Any], console: Console | None = None) -> No
         if tea["wait_mean"] is None
         else (f"{tea['wait_mean']:.2f} s (p95 {tea['wait_p95']:.2f} s)")
     )
-    console.print(
+    print_unwrapped(
+        console,
         f"learning time: {'not reached' if lt is None else f'{lt:.0f} s'} · teacher busy "
         f"{_pct(tea['busy_share'])} · requests answered {tea['requests_answered']} · "
-        f"wait {wait} · queue mean {tea['queue_mean']:.2f}, max {tea['queue_max']}"
+        f"wait {wait} · queue mean {tea['queue_mean']:.2f}, max {tea['queue_max']}",
     )
