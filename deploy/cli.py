@@ -200,6 +200,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         timeout=args.timeout,
         view=args.view or "",
         restart=RestartPolicy.parse(args.restart, args.max_restarts, args.restart_backoff),
+        teacher=args.teacher or "",
     )
     return run(cfg, stop_on_signals())
 
@@ -433,6 +434,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep the robots' databases from an earlier run of this session",
     )
     p.add_argument("--no-live", action="store_true", help="no live progress table")
+    p.add_argument(
+        "--teacher",
+        default=None,
+        choices=("scripted", "tui", "none"),
+        help="who answers: the scenario's scripted oracle (a hub child), a person at this "
+        "terminal (tui: the hub's UI runs here, the launcher logs to DATA_DIR/logs/up.log) or "
+        "nobody started here (none: attach a hub from elsewhere; the run ends when its "
+        "evaluation is done); default: the scenario's teacher",
+    )
     p.add_argument(
         "--timeout",
         type=float,

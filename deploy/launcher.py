@@ -12,12 +12,20 @@ child's own log. A robot resumes from its database, a world resumes its clock, a
 recovers the pending requests (docs/faults.md). A clean exit (code 0) is never
 restarted: the hub's ends the run, any other ends it as a failure, as does a death that
 is not restarted.
+
+Teachers (``LaunchConfig.teacher``): ``scripted`` runs the hub as a child with its log in a
+file; ``tui`` runs it as the terminal UI on the launcher's own terminal (the launcher then
+logs to DATA_DIR/logs/up.log and shows no live table, so nothing garbles the UI, and
+prints the summary once the UI has quit and released the terminal); ``none`` starts no
+hub and runs until a hub attached from elsewhere reports its evaluation done.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import shlex
 import shutil
 import signal
 import socket
@@ -36,6 +44,8 @@ from protocol.keys import KeyKind, Keys
 from protocol.messages import Status, TeacherStatus, decode
 from protocol.scenario import Scenario
 from protocol.transport import ZenohTransport
+from teacher_hub.node import TEACHERS
+from teacher_hub.views import Phase
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +55,13 @@ VIEW_MODES = ("save", "serve", "spawn")
 
 #: Roles of the children that a restart policy may name (the viewer is optional anyway).
 ROLES = ("robot", "world", "hub", "router")
+
+#: Wall seconds the launcher waits, after an attached hub reported its evaluation done,
+#: for the hub to write the summary (the hub writes it once it has closed its session).
+SUMMARY_WAIT = 10.0
+
+#: Exit code of a run stopped by code rather than by a signal (as if by Ctrl-C).
+STOPPED = 130
 
 
 @dataclass(frozen=True)
@@ -104,12 +121,29 @@ class LaunchConfig:
     timeout: float = 0.0
     view: str = ""  # start the viewer bridge too: one of VIEW_MODES ("" for none)
     restart: RestartPolicy = field(default_factory=RestartPolicy)
+    teacher: str = ""  # "" = the scenario's teacher.kind; else one of teacher_hub.node.TEACHERS
+    report: bool = True  # print on stdout: the attach command, the summary (and plot) at the end
 
     def __post_init__(self) -> None:
         if self.timeout < 0:
             raise ConfigError("timeout", f"must be >= 0, got {self.timeout}")
         if self.view and self.view not in VIEW_MODES:
             raise ConfigError("view", f"must be one of {', '.join(VIEW_MODES)}, got {self.view!r}")
+        if self.teacher and self.teacher not in TEACHERS:
+            raise ConfigError(
+                "teacher", f"must be one of {', '.join(TEACHERS)}, got {self.teacher!r}"
+            )
+
+    @property
+    def teacher_kind(self) -> str:
+        """Who teaches: the hub's scripted oracle, a person at this terminal (tui), or a
+        hub attached from elsewhere (none: the launcher starts no hub)."""
+        return self.teacher or self.scenario.teacher.kind
+
+    @property
+    def attach_command(self) -> str:
+        """The command that attaches a hub with the terminal UI to this run (teacher none)."""
+        return shlex.join(["flexmlfd", "hub", *self.child_args, "--teacher", "tui"])
 
     @property
     def recording(self) -> Path:
@@ -127,6 +161,8 @@ class Child:
     role: str = ""  # one of ROLES (or "view"); what a RestartPolicy names
     restarts: int = 0  # how often the launcher restarted it
     restart_at: float | None = None  # monotonic time of a scheduled restart
+    # it inherits the launcher's terminal (the teacher UI); it writes its own log_path
+    terminal: bool = False
 
     def start(self, note: str = "") -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -134,9 +170,12 @@ class Child:
             if note:
                 logf.write(f"--- flexmlfd up: {note} ---\n".encode())
                 logf.flush()
-            self.proc = subprocess.Popen(
-                self.argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-            )
+            if self.terminal:
+                self.proc = subprocess.Popen(self.argv)
+            else:
+                self.proc = subprocess.Popen(
+                    self.argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+                )
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
@@ -222,9 +261,16 @@ def plan_children(cfg: LaunchConfig) -> list[Child]:
                 role="robot",
             )
         )
-    children.append(
-        Child("hub", _cli("hub", *cfg.child_args, "--quiet"), logs / "hub.log", role="hub")
-    )
+    kind = cfg.teacher_kind
+    if kind == "tui":  # the UI owns the terminal; the hub logs to the file it is given
+        hub_log = logs / "hub.log"
+        argv = _cli(
+            "hub", *cfg.child_args, "--quiet", "--teacher", kind, "--log-file", str(hub_log)
+        )
+        children.append(Child("hub", argv, hub_log, role="hub", terminal=True))
+    elif kind != "none":
+        argv = _cli("hub", *cfg.child_args, "--quiet", "--teacher", kind)
+        children.append(Child("hub", argv, logs / "hub.log", role="hub"))
     if cfg.view:
         outputs = ["--save", str(cfg.recording)] + ([f"--{cfg.view}"] if cfg.view != "save" else [])
         children.append(
@@ -269,9 +315,24 @@ class Monitor:
         with self._lock:
             return progress_table(scenario, self.time, dict(self.status), self.teacher)
 
+    def finished(self, scenario: Scenario) -> bool:
+        """A hub reported its evaluation done, or the scenario's time limit is reached
+        (where a hub stops by itself: teacher_hub.node.HubRuntime.finished)."""
+        with self._lock:
+            done = self.teacher is not None and self.teacher.phase == Phase.DONE
+            return done or self.time >= scenario.stop.max_sim_time
 
-def run(cfg: LaunchConfig, stop: threading.Event | None = None) -> int:
-    """Run the whole session; returns a process exit code (0 when the hub finished)."""
+
+def run(
+    cfg: LaunchConfig,
+    stop: threading.Event | None = None,
+    started: threading.Event | None = None,
+) -> int:
+    """Run the whole session; returns a process exit code: 0 when the hub finished (or,
+    with teacher none, an attached hub reported its evaluation done), 1 on a failure or
+    the timeout, ``128 + signum`` when a signal stopped it (``stop`` from
+    protocol.runtime.stop_on_signals), 130 when code set ``stop``. ``started`` is set
+    once every child is spawned and the router's port is open."""
     stop = stop or threading.Event()
     sc = cfg.scenario
     check_scenario(sc)  # fail here, naming the field, rather than in a child
@@ -280,40 +341,114 @@ def run(cfg: LaunchConfig, stop: threading.Event | None = None) -> int:
         shutil.rmtree(data)
     data.mkdir(parents=True, exist_ok=True)
     children = plan_children(cfg)
-    started = time.monotonic()
+    started_at = time.monotonic()
+    started_wall = time.time()
+    tui = cfg.teacher_kind == "tui"
+    own_log = data / "logs" / "up.log"
+    if tui:
+        print(f"flexmlfd up: the teacher UI takes this terminal; the launcher logs to {own_log}")
+    elif cfg.teacher_kind == "none" and cfg.report:
+        print(
+            "flexmlfd up: no teacher hub started; attach one from another terminal "
+            f"(from another host add --connect tcp/HOST:PORT of this router):\n"
+            f"  {cfg.attach_command}",
+            flush=True,
+        )
     exit_code = 1
-    try:
-        for child in children:
-            child.start()
-            log.info("started %s (pid %d), log %s", child.name, child.proc.pid, child.log_path)
-            if child.name == "router" and not wait_for_port(
-                sc.network.router_listen, time.monotonic() + 15
-            ):
-                raise FlexmlfdError(f"router did not open {sc.network.router_listen}")
-        exit_code = _supervise(cfg, children, stop, started)
-    finally:
-        _stop_all(children)
-    summary_file = data / "summary.json"
-    if summary_file.exists() and exit_code == 0:
+    with _log_to_file(own_log) if tui else contextlib.nullcontext():
+        try:
+            for child in children:
+                child.start()
+                log.info("started %s (pid %d), log %s", child.name, child.proc.pid, child.log_path)
+                if child.name == "router" and not wait_for_port(
+                    sc.network.router_listen, time.monotonic() + 15
+                ):
+                    raise FlexmlfdError(f"router did not open {sc.network.router_listen}")
+            if started is not None:
+                started.set()
+            exit_code = _supervise(cfg, children, stop, started_at)
+        finally:
+            _stop_all(children)
+        summary_file = data / "summary.json"
+        if exit_code == 0 and cfg.teacher_kind == "none":
+            _wait_for_summary(summary_file, started_wall, stop)
+    if not cfg.report:
+        return exit_code
+    has_summary = summary_file.exists() and summary_file.stat().st_mtime >= started_wall
+    if has_summary and exit_code in (0, *_INTERRUPTED):
         print_summary(json.loads(summary_file.read_text()))
-        plot = plot_confidence(data)
-        print(f"summary: {summary_file}   plot: {plot}   logs: {data / 'logs'}")
+    if exit_code == 0:
+        where = f"summary: {summary_file}   " if has_summary else ""
+        if has_summary:
+            where += f"plot: {plot_confidence(data)}   "
+        print(f"{where}logs: {data / 'logs'}")
         if cfg.view and cfg.recording.exists():
             print(f"recording: {cfg.recording}   (open it with: rerun {cfg.recording})")
+    elif exit_code in _INTERRUPTED:
+        how = _stopped_by(stop)
+        print(
+            f"flexmlfd up: stopped by {how} after {time.monotonic() - started_at:.0f} s; "
+            f"every process stopped (exit code {exit_code}); logs: {data / 'logs'}"
+        )
     return exit_code
+
+
+#: Exit codes of a run that was stopped rather than failed: by SIGINT, SIGTERM or code.
+_INTERRUPTED = (128 + signal.SIGINT, 128 + signal.SIGTERM)
+
+
+def _stopped_by(stop: threading.Event) -> str:
+    signum = getattr(stop, "signum", None)
+    return signal.Signals(signum).name if signum else "request"
+
+
+def _interrupted_code(stop: threading.Event) -> int:
+    signum = getattr(stop, "signum", None)
+    return 128 + signum if signum else STOPPED
+
+
+def _wait_for_summary(path: Path, since: float, stop: threading.Event) -> None:
+    """Give an attached hub (teacher none) time to write the run's summary into this
+    data directory; a hub on another host writes it there instead."""
+    deadline = time.monotonic() + SUMMARY_WAIT
+    while not (path.exists() and path.stat().st_mtime >= since):
+        if time.monotonic() >= deadline or stop.is_set():
+            log.info("no summary in %s: the attached hub writes it where it runs", path)
+            return
+        time.sleep(0.1)  # polling for a file another process writes
+
+
+@contextlib.contextmanager
+def _log_to_file(path: Path):
+    """While the teacher UI owns the terminal, the launcher's log records go to ``path``
+    instead of the screen (a line written there would garble the UI)."""
+    root = logging.getLogger()
+    saved = root.handlers[:]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(path)
+    formatter = next((h.formatter for h in saved if h.formatter is not None), None)
+    handler.setFormatter(
+        formatter or logging.Formatter("%(asctime)s up %(levelname)s: %(message)s")
+    )
+    root.handlers = [handler]
+    try:
+        yield
+    finally:
+        root.handlers = saved
+        handler.close()
 
 
 def _supervise(
     cfg: LaunchConfig, children: list[Child], stop: threading.Event, started: float
 ) -> int:
     sc = cfg.scenario
-    hub = next(c for c in children if c.name == "hub")
+    hub = next((c for c in children if c.name == "hub"), None)  # none with teacher none
     monitor = Monitor(sc)
     with ZenohTransport(sc.network_config()) as transport:
         keys = Keys(sc.session)
         transport.subscribe(keys.all_robots("status"), monitor.on_sample)
         transport.subscribe(keys.all_hub_tokens + "/teacher", monitor.on_sample)
-        live = _live_display(cfg)
+        live = None if cfg.teacher_kind == "tui" else _live_display(cfg)
         next_line = 0.0
         gone: set[str] = set()
         try:
@@ -321,7 +456,10 @@ def _supervise(
                 failed = _restart_or_fail(cfg.restart, children, stop)
                 if failed is not None:
                     return failed
-                if hub.restart_at is None and not hub.alive():
+                if hub is None and monitor.finished(sc):
+                    log.info("the attached hub's evaluation is done")
+                    return 0
+                if hub is not None and hub.restart_at is None and not hub.alive():
                     return 0 if hub.proc.returncode == 0 else 1
                 for c in children:
                     if c.optional and c.proc is not None and not c.alive() and c.name not in gone:
@@ -350,8 +488,8 @@ def _supervise(
                     next_line = time.monotonic() + 10
                     _log_progress(monitor)
                 stop.wait(0.25)
-            log.info("interrupted: stopping all processes")
-            return 130
+            log.info("stopped by %s: stopping all processes", _stopped_by(stop))
+            return _interrupted_code(stop)
         finally:
             if live is not None:
                 live.stop()

@@ -16,6 +16,13 @@ def setup_logging(name: str, level: str = "INFO") -> None:
     )
 
 
+class StopEvent(threading.Event):
+    """A stop event that remembers the signal that set it (``signum``; None if code set
+    it), so a process can say how it was stopped and exit with ``128 + signum``."""
+
+    signum: int | None = None
+
+
 def stop_on_signals(stop: threading.Event | None = None) -> threading.Event:
     """Return an Event set by SIGINT or SIGTERM so main loops can exit and close sessions.
 
@@ -26,11 +33,13 @@ def stop_on_signals(stop: threading.Event | None = None) -> threading.Event:
     the same event stays installed for threads that unblock them again
     (multiprocessing's resource tracker does so in the thread that starts it).
     """
-    stop = stop or threading.Event()
+    stop = stop or StopEvent()
     signals = {signal.SIGINT, signal.SIGTERM}
 
     def on_signal(signum: int) -> None:
         logging.getLogger(__name__).info("signal %d: stopping", signum)
+        if isinstance(stop, StopEvent) and stop.signum is None:
+            stop.signum = signum  # the first signal is the one that stopped the process
         stop.set()
 
     for sig in signals:

@@ -451,7 +451,8 @@ class HubCore:
         if _time.monotonic() - self._teacher_status_wall >= TEACHER_STATUS_MIN_GAP:
             self.publish_teacher_status()
 
-    def publish_teacher_status(self, serving: str = "") -> None:
+    def publish_teacher_status(self, serving: str = "", reliable: bool = False) -> None:
+        """Telemetry, dropped under congestion unless ``reliable`` (a hub's last status)."""
         self._next_teacher_status = self.now + 1.0
         self._teacher_status_stale = False
         self._teacher_status_wall = _time.monotonic()
@@ -465,7 +466,7 @@ class HubCore:
             sum(v.corrections for v in self.robots.values()),
             self.phase,
         )
-        self.out.send(self.keys.teacher(self.hub_id), msg, reliable=False)
+        self.out.send(self.keys.teacher(self.hub_id), msg, reliable=reliable)
 
     def summary(self) -> dict[str, Any]:
         self._account_queue()

@@ -238,6 +238,9 @@ class HubRuntime:
         if self.summary is not None:
             return self.summary
         self.summary = {**self.hub.summary(), "hub_inbox_dropped": self.inbox.dropped}
+        # the phase the hub ends in, sent so that it arrives: a launcher that started no
+        # hub of its own ends the run when an attached hub says its evaluation is done
+        self.hub.publish_teacher_status(reliable=True)
         self.hub.close()
         self._decisions.close()
         for h in self._handles:
