@@ -26,6 +26,7 @@ from protocol.scenario import Scenario
 from protocol.session import SessionConfig
 from protocol.transport import Closeable, Inbox, Transport, ZenohTransport
 from teacher_hub.core import HubCore
+from teacher_hub.function import FunctionTeacher, TeachFunction
 from teacher_hub.scripted import ScriptedTeacher
 from teacher_hub.selection import get_selection
 from teacher_hub.views import Phase
@@ -33,6 +34,8 @@ from teacher_hub.views import Phase
 log = logging.getLogger(__name__)
 
 TEACHERS = ("scripted", "tui", "none")
+#: A hub in a Python program may be taught by a function (HubConfig.answer) instead.
+FUNCTION_TEACHER = "function"
 OTHER_HUB_GRACE = 1.5  # wall seconds a hub token seen at start may take to vanish
 HUB_PROBE = 0.5  # wall seconds for which a new hub looks for another one
 CONNECT_TIMEOUT = 5.0  # wall seconds to reach the router before looking for other hubs
@@ -49,17 +52,23 @@ class HubConfig:
     hub_id: str = "hub"
     summary_path: str = ""
     exit_when_done: bool = True
-    teacher: str = ""  # "" = the scenario's teacher.kind; else one of TEACHERS
+    teacher: str = ""  # "" = the scenario's teacher.kind; else TEACHERS or FUNCTION_TEACHER
+    answer: TeachFunction | None = None  # the function of teacher "function"
 
     def __post_init__(self) -> None:
         try:
             check_id(self.hub_id, "hub id")
         except Exception as exc:
             raise ConfigError("hub_id", str(exc)) from None
-        if self.teacher and self.teacher not in TEACHERS:
+        kinds = (*TEACHERS, FUNCTION_TEACHER)
+        if self.teacher and self.teacher not in kinds:
+            raise ConfigError("teacher", f"must be one of {', '.join(kinds)}, got {self.teacher!r}")
+        if (self.teacher == FUNCTION_TEACHER) != (self.answer is not None):
             raise ConfigError(
-                "teacher", f"must be one of {', '.join(TEACHERS)}, got {self.teacher!r}"
+                "answer", f"a function is given exactly with teacher {FUNCTION_TEACHER!r}"
             )
+        if self.answer is not None and not callable(self.answer):
+            raise ConfigError("answer", f"must be callable, got {type(self.answer).__name__}")
 
     @property
     def teacher_kind(self) -> str:
@@ -91,6 +100,8 @@ def build_hub(cfg: HubConfig, transport, clock: SimClock | None = None) -> HubCo
     hub.teacher_kind = cfg.teacher_kind
     if cfg.teacher_kind == "scripted":
         hub.teacher = ScriptedTeacher(sc.teacher, oracle, rng)
+    elif cfg.answer is not None:
+        hub.teacher = FunctionTeacher(cfg.answer)
     return hub
 
 
