@@ -21,7 +21,7 @@ from protocol.errors import ConfigError
 from protocol.scenario import Scenario
 from robot_agent.store import DemoStore
 
-__all__ = ["FORMATS", "export", "metadata"]
+__all__ = ["FORMATS", "export", "metadata", "table"]
 
 FORMATS = ("parquet", "csv")
 FIXED = ("robot", "seq", "demo_id", "kind", "action", "teacher", "episode", "sim_time")
@@ -73,33 +73,44 @@ def _rows(scenario: Scenario, robots: tuple[str, ...], active: bool) -> list[dic
     return rows
 
 
+def _columns(scenario: Scenario, robots: tuple[str, ...]) -> list[str]:
+    features: list[str] = []
+    for rid in robots:
+        features += [n for n in scenario.state_names(rid) if n not in features]
+    return [*FIXED, *features]
+
+
+def table(scenario: Scenario, robots: tuple[str, ...], active: bool = False):
+    """The demonstrations of ``robots`` as a ``pyarrow.Table`` (the Parquet file's
+    columns and schema metadata)."""
+    import pyarrow as pa
+
+    columns = _columns(scenario, robots)
+    types = {"seq": pa.int64(), "episode": pa.int64(), "sim_time": pa.float64()}
+    types |= {"wall_time": pa.float64(), **{n: pa.float64() for n in columns[len(FIXED) :]}}
+    schema = pa.schema(
+        [pa.field(c, types.get(c, pa.string())) for c in columns],
+        metadata={"flexmlfd": json.dumps(metadata(scenario, robots))},
+    )
+    return pa.Table.from_pylist(_rows(scenario, robots, active), schema=schema)
+
+
 def export(
     scenario: Scenario, robots: tuple[str, ...], fmt: str, out: Path, active: bool = False
 ) -> int:
     """Write the table to ``out``; returns the number of rows."""
     if fmt not in FORMATS:
         raise ConfigError("format", f"must be one of {', '.join(FORMATS)}, got {fmt!r}")
-    rows = _rows(scenario, robots, active)
-    features: list[str] = []
-    for rid in robots:
-        features += [n for n in scenario.state_names(rid) if n not in features]
-    columns = [*FIXED, *features]
     out.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "csv":
+        rows = _rows(scenario, robots, active)
         with out.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=columns, restval="")
+            writer = csv.DictWriter(f, fieldnames=_columns(scenario, robots), restval="")
             writer.writeheader()
             writer.writerows(rows)
         return len(rows)
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
-    types = {"seq": pa.int64(), "episode": pa.int64(), "sim_time": pa.float64()}
-    types |= {"wall_time": pa.float64(), **{n: pa.float64() for n in features}}
-    schema = pa.schema(
-        [pa.field(c, types.get(c, pa.string())) for c in columns],
-        metadata={"flexmlfd": json.dumps(metadata(scenario, robots))},
-    )
-    table = pa.Table.from_pylist(rows, schema=schema)
-    pq.write_table(table, out)
-    return len(rows)
+    demos = table(scenario, robots, active)
+    pq.write_table(demos, out)
+    return demos.num_rows
