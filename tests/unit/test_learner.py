@@ -21,6 +21,7 @@ from robot_agent.learner import (
     Reason,
     boundary_thresholds,
     build_distance_index,
+    contradicted_labels,
 )
 
 CLASSIFIERS = ["svm", "gmm"]
@@ -243,6 +244,28 @@ def test_wrong_keys_at_a_repeated_state_are_label_noise_not_a_boundary(kind: str
     # within a hair of the 0.93-0.94 the classifier gives there
     assert unfiltered.boundary_errors_[("Wait", "SortLeft")] == 2
     assert unfiltered.confidence_thresholds_[("Wait", "SortLeft")] > 0.92
+
+
+def test_a_repeated_state_is_judged_by_its_repeats_not_by_the_states_around_it() -> None:
+    """Task 2 shared with the human-like teacher at 10 % wrong labels (seed 2): robot B's
+    (0, 0, 0, 1, 1) was labelled Wait 16 times and Leave twice by mistake. The distance
+    gate is wide there (0/1 flags), so everything within it also held the Wait-or-Pass
+    states next door and only 72 % of it was Wait: no consensus, the two Leaves counted
+    as a boundary, and B asked and withdrew there hundreds of times. Its nearest
+    neighbours are its own repeats, 16 of 17 Wait: the Leaves are label noise."""
+    rng = np.random.default_rng(5)
+    repeated = np.zeros((18, 2))
+    y = ["Wait"] * 16 + ["Leave"] * 2
+    around = np.array([1.0, 0.0]) + rng.normal(0.0, 0.05, (10, 2))  # within the gate
+    X = np.vstack([repeated, around])
+    y += ["PassRamp"] * 10
+    idx = np.unique(y, return_inverse=True)[1]
+    radius = 1.5
+    flagged = contradicted_labels(X, idx, radius, 0.8, 5)
+    assert flagged.tolist() == [False] * 16 + [True] * 2 + [False] * 10
+    # everything within the radius: 15 Wait of 27 others for a Leave, 56 %, no consensus
+    within = [j for j in range(len(X)) if np.linalg.norm(X[j] - X[16]) <= radius and j != 16]
+    assert sum(y[j] == "Wait" for j in within) / len(within) < 0.8
 
 
 def test_a_state_shown_with_two_actions_alike_still_asks() -> None:
