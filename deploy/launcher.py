@@ -39,7 +39,7 @@ from pathlib import Path
 from deploy.figures import plot_confidence
 from deploy.preflight import check_scenario
 from deploy.report import print_summary, progress_table
-from protocol.errors import ConfigError, FlexmlfdError
+from protocol.errors import ConfigError, FlexmlfdError, TransportError
 from protocol.keys import KeyKind, Keys
 from protocol.messages import Status, TeacherStatus, decode
 from protocol.scenario import Scenario
@@ -366,7 +366,17 @@ def run(
                     raise FlexmlfdError(f"router did not open {sc.network.router_listen}")
             if started is not None:
                 started.set()
-            exit_code = _supervise(cfg, children, stop, started_at)
+            try:
+                exit_code = _supervise(cfg, children, stop, started_at)
+            except TransportError:
+                # the launcher's own session failed: when a child died first (a router
+                # that could not listen), that death is the cause worth naming
+                dead = [c for c in children if c.died()]
+                if not dead:
+                    raise
+                for c in dead:
+                    log.error("%s %s; see %s", c.name, c.exit_description(), c.log_path)
+                exit_code = 1
         finally:
             _stop_all(children)
         summary_file = data / "summary.json"

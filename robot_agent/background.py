@@ -188,7 +188,9 @@ class BackgroundLearner:
             initializer=_exit_with_parent,
             initargs=(os.getpid(),),
         )
-        executor.submit(_ready).result()  # start it now, before any zenoh session opens
+        # spawn (fork + exec) the worker now, before any zenoh session opens; submit
+        # returns once the process exists, while it imports on its own
+        executor.submit(_ready)
         return executor
 
     def _fit(self, X: np.ndarray, labels: list[str]) -> CBALearner:

@@ -3,6 +3,7 @@ gives up in seconds with one line that says what to try."""
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import sys
 import time
@@ -38,3 +39,29 @@ def test_a_robot_and_a_world_with_no_router_fail_fast_with_one_line(tmp_path):
         assert err.count("\n") == 1, err
         assert err.startswith(f"flexmlfd {name}: error: cannot reach a zenoh router at {endpoint}")
         assert "--wait" in err and ".rs" not in err and "Traceback" not in err
+
+
+def test_up_prints_why_a_child_failed(tmp_path):
+    """A launch that check cannot foresee: the router's port is taken by another program.
+    The router child exits with its one-line error, and up repeats that line itself."""
+    squatter = socket.socket()
+    squatter.bind(("127.0.0.1", 0))
+    squatter.listen()
+    port = squatter.getsockname()[1]
+    try:
+        flags = ["--no-live", "--restart", "none", "--data-dir", str(tmp_path)]
+        router = ["--router-endpoint", f"tcp/127.0.0.1:{port}"]
+        done = subprocess.run(
+            [sys.executable, "-m", "deploy.cli", "up", TASK1, *flags, *router],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        squatter.close()
+    assert done.returncode == 1, done.stdout + done.stderr
+    lines = [line for line in done.stderr.splitlines() if "router exited with code 2" in line]
+    assert lines, done.stderr
+    assert f"cannot listen on tcp/127.0.0.1:{port}: the address is in use" in lines[0]
+    assert "Traceback" not in done.stderr and ".rs:" not in done.stderr
