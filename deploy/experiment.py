@@ -187,6 +187,12 @@ def aggregate(name: str, trials: list[dict[str, Any]]) -> dict[str, Any]:
         "wrong_labels_stored": _mean_sd(
             _per_robot(trials, lambda r: r.get("wrong_labels_stored", 0))
         ),
+        # requests opened although the robot's 3 nearest stored labels agreed there
+        "hovering_requests": _mean_sd(_per_robot(trials, lambda r: r.get("hovering_requests", 0))),
+        "hovering_max": max(
+            (r.get("hovering_requests", 0) for t in trials for r in t.get("robots", {}).values()),
+            default=0,
+        ),
         # where the requests go: per robot, by the robot's reason for asking, and how
         # many of the answers named the action the robot had proposed
         "requests_by_reason": _by_reason(trials, "requests_by_reason"),
@@ -221,15 +227,16 @@ def markdown(rows: list[dict[str, Any]], cfg: ExperimentConfig, command: str) ->
         "",
         "| scenario | completed | requested demos | corrections | learning time (s) |"
         " coordination msgs / eval episode | eval accuracy (%) | wrong labels given |"
-        " wrong labels stored |",
-        "|---|---|---|---|---|---|---|---|---|",
+        " wrong labels stored | hovering requests (max) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['scenario']} | {r['completed']}/{r['trials']} | {_fmt(r['demonstrations'])}"
             f" | {_fmt(r['corrections'])} | {_fmt(r['learning_time'], 0)}"
             f" | {_fmt(r['coordination_messages'])} | {_fmt(r['eval_accuracy'], 1, pct=True)}"
-            f" | {_fmt(r['wrong_labels'])} | {_fmt(r['wrong_labels_stored'])} |"
+            f" | {_fmt(r['wrong_labels'])} | {_fmt(r['wrong_labels_stored'])}"
+            f" | {_fmt(r['hovering_requests'])} ({r['hovering_max']}) |"
         )
     lines += [
         "",

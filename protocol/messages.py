@@ -38,7 +38,9 @@ from msgspec import Meta, Raw
 from protocol.errors import ProtocolError
 from protocol.validation import JSON, Invalid, Limits, check
 
-PROTOCOL_VERSION = 4  # 4: answers name the state judged (seen_at); forget and relabel
+# 4: answers name the state judged (seen_at); forget and relabel. 5: a request says
+# whether the robot's stored labels around its state agree (hovering)
+PROTOCOL_VERSION = 5
 MAX_PAYLOAD_BYTES = 1 << 20
 MAX_STR = 256
 MAX_ITEMS = 4096
@@ -539,7 +541,12 @@ class Status(Message):
 
 
 class Request(Message):
-    """Robot → hub: a demonstration request opened (``open``) or closed (withdrawn/answered)."""
+    """Robot → hub: a demonstration request opened (``open``) or closed (withdrawn/answered).
+
+    ``hovering`` is true when the robot asks although its nearest stored demonstrations
+    around ``state`` (3, all within its distance threshold) carry one and the same
+    action: a request the method should not need, counted in the hub's summary.
+    """
 
     TYPE: ClassVar[str] = "request"
     request_id: int
@@ -551,6 +558,7 @@ class Request(Message):
     proposed: Str
     confidence: Float
     opened_at: Float
+    hovering: bool = False
 
 
 class Demonstration(Message):

@@ -48,7 +48,7 @@ from robot_agent.background import BackgroundLearner
 from robot_agent.learner import Decision, Reason
 from robot_agent.pooling import GroupPool
 from robot_agent.progress import LearningProgress, StartGate
-from robot_agent.requests import OpenRequest, RequestLifecycle
+from robot_agent.requests import HOVER_AFTER, OpenRequest, RequestLifecycle, is_hovering
 from robot_agent.state import StateAssembler
 from robot_agent.store import DemoStore, read_history
 
@@ -562,7 +562,9 @@ class RobotAgent:
     def _open_request(self, decision: Decision) -> None:
         assert self.state is not None
         self.progress.request_opened()
-        self.requests.open(decision, self.state, self.now)
+        model = self.learner.current
+        around = model.neighbour_labels(self.state, HOVER_AFTER) if model is not None else []
+        self.requests.open(decision, self.state, self.now, hovering=is_hovering(around))
         self.mode = Mode.WAITING
 
     def withdraw_request(self) -> None:

@@ -632,6 +632,7 @@ class CBALearner(BaseEstimator):
         self.boundary_errors_: dict[tuple[str, str], int] = {}
         self.label_noise_ = np.zeros(n, dtype=bool)
         default = float(self.default_confidence_threshold)
+        self._labelled = None
         if n == 0:
             self.mean_ = np.zeros(d)
             self.scale_ = np.ones(d)
@@ -652,6 +653,8 @@ class CBALearner(BaseEstimator):
         all_features = len(self.distance_features_) == d
         tree, self.mean_nn_distance_ = build_distance_index(Xs[:, self.distance_features_])
         self.distance_threshold_ = float(self.distance_multiplier) * self.mean_nn_distance_
+        # every demonstration with its label, repeats included (neighbour_labels)
+        self._labelled = (cKDTree(Xs[:, self.distance_features_]), np.array(labels, dtype=str))
         # mislabels stay in the distance index; the classifier and its thresholds are
         # fitted on the rest (classes_ and oof_proba_ are theirs)
         if self.label_noise_share is not None:
@@ -706,6 +709,36 @@ class CBALearner(BaseEstimator):
             default_threshold=default,
         )
         return self
+
+    def neighbour_labels(self, x: ArrayLike, k: int) -> list[str]:
+        """The actions of the ``k`` stored demonstrations nearest state ``x`` that lie
+        within the distance threshold, nearest first (fewer when fewer lie that close);
+        label noise included: what the robot has been told there.
+
+        Parameters
+        ----------
+        x : array-like of shape (n_features,)
+            A state in raw feature units.
+        k : int
+            How many neighbours at most.
+
+        Returns
+        -------
+        list of str
+        """
+        try:
+            labelled = self._labelled
+        except AttributeError:
+            raise NotFittedError("CBALearner.neighbour_labels called before fit") from None
+        if labelled is None or k < 1:
+            return []
+        tree, labels = labelled
+        xs = (np.asarray(x, dtype=np.float64) - self.mean_) / self.scale_
+        dist, idx = tree.query(xs[self.distance_features_], k=min(k, len(labels)))
+        dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+        return [
+            str(labels[i]) for d, i in zip(dist, idx, strict=True) if d <= self.distance_threshold_
+        ]
 
     def decide(self, x: ArrayLike) -> Decision:
         """The policy's answer for state ``x`` (raw feature units, shape (d,))."""

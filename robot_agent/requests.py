@@ -12,9 +12,20 @@ from protocol.keys import Keys
 from protocol.messages import Request, encode
 from robot_agent.learner import Decision
 
-__all__ = ["OpenRequest", "RequestLifecycle"]
+__all__ = ["HOVER_AFTER", "OpenRequest", "RequestLifecycle", "is_hovering"]
 
 log = logging.getLogger(__name__)
+
+#: A request is *hovering* when the robot's HOVER_AFTER nearest stored demonstrations
+#: around its state (within the distance threshold) all carry one action: it has been
+#: told what to do there, alike, that often, and still asks.
+HOVER_AFTER = 3
+
+
+def is_hovering(around: list[str]) -> bool:
+    """Whether the labels nearest a request's state (CBALearner.neighbour_labels with
+    HOVER_AFTER) make it a hovering request."""
+    return len(around) >= HOVER_AFTER and len(set(around)) == 1
 
 
 @dataclass
@@ -23,6 +34,7 @@ class OpenRequest:
     opened_at: float
     decision: Decision
     state: tuple[float, ...]  # the state it asks about
+    hovering: bool = False  # its nearest stored labels agree (is_hovering)
 
 
 class RequestLifecycle:
@@ -53,10 +65,12 @@ class RequestLifecycle:
         req = self.open_request
         return req is not None and (request_id is None or req.request_id == request_id)
 
-    def open(self, decision: Decision, state: np.ndarray, now: float) -> OpenRequest:
+    def open(
+        self, decision: Decision, state: np.ndarray, now: float, *, hovering: bool = False
+    ) -> OpenRequest:
         self._seq += 1
         self.count += 1
-        self.open_request = OpenRequest(self._seq, now, decision, tuple(state.tolist()))
+        self.open_request = OpenRequest(self._seq, now, decision, tuple(state.tolist()), hovering)
         self._send(True, decision.reason.value, decision, state, now)
         return self.open_request
 
@@ -77,11 +91,12 @@ class RequestLifecycle:
         req = self.open_request
         assert req is not None
         log.info(
-            "robot %s request %d %s (%s) state=%s proposed=%s conf=%.3f/%.3f dist=%.3f/%.3f",
+            "robot %s request %d %s (%s%s) state=%s proposed=%s conf=%.3f/%.3f dist=%.3f/%.3f",
             self.rid,
             req.request_id,
             "opened" if open_ else "closed",
             reason,
+            ", hovering" if open_ and req.hovering else "",
             np.round(state, 1).tolist(),
             shown.action,
             shown.confidence,
@@ -100,6 +115,7 @@ class RequestLifecycle:
             d.action or "",
             float(d.confidence),
             req.opened_at,
+            req.hovering,
         )
         self._payload = encode(msg, self.rid, 0, now) if open_ else None
         self.out.send(self.keys.request(self.rid), msg)

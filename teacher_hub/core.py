@@ -272,6 +272,7 @@ class HubCore:
                 return  # already known (recovered twice)
             view.requests += 1
             view.asked[clip(req.reason, 32)] += 1
+            view.hovering += req.hovering
             self.evaluation.on_request_opened(view)
             view.request = req
             self._set_pending(
@@ -486,6 +487,7 @@ class HubCore:
                 "robot_reported_corrections": status.n_corrections if status else 0,
                 "robot_refused": status.refused if status else 0,
                 "requests_by_reason": dict(v.asked),
+                "hovering_requests": v.hovering,
                 "answered_as_proposed": dict(v.as_proposed),
                 "wrong_labels_stored": v.wrong_stored,
                 "waiting_time": v.waiting_time,

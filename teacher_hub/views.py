@@ -45,6 +45,7 @@ class RobotView:
     # requests by the robot's reason; answers naming the action the robot had proposed
     # (it was right but unsure), by reason; acknowledged labels the teacher knew wrong
     asked: Counter[str] = field(default_factory=Counter)
+    hovering: int = 0  # requests opened although the robot's nearest labels agree
     as_proposed: Counter[str] = field(default_factory=Counter)
     wrong_stored: int = 0
     learned_at: float | None = None

@@ -482,3 +482,38 @@ def test_a_confident_send_of_nothing_new_asks_instead(tmp_path):
         assert (last.open, last.reason, last.proposed) == (True, "nothing_new", "SendEmpty")
     finally:
         s.close()
+
+
+def test_requests_about_a_state_already_taught_alike_are_counted_as_hovering(tmp_path):
+    """Task 1 without noise: each colour is one exact state. A request about a state
+    where the robot's 3 nearest stored demonstrations (there, all of them) carry one
+    action is flagged hovering by the robot and counted by the hub; every other request
+    is not."""
+    sc = load_scenario(Path(BALLSORT) / "task1-noiseless.toml", data_dir=str(tmp_path))
+    s = memory_session(tmp_path, scenario=sc)
+    opened: list[tuple[str, bool, list[str]]] = []
+    for rid, robot in s.robots.items():
+        original = robot.agent.requests.open
+
+        def spy(decision, state, now, *, hovering=False, rid=rid, original=original):
+            stored = [(tuple(d.state), d.action) for d in s.robots[rid].store.all()]
+            at_state = [a for st, a in stored if st == tuple(state.tolist())]
+            opened.append((rid, hovering, at_state))
+            return original(decision, state, now, hovering=hovering)
+
+        robot.agent.requests.open = spy
+    try:
+        assert s.run_until(lambda: s.hub.phase == "done", max_sim_time=1500), s.hub.summary()
+        summary = s.hub.summary()
+        for rid, r in summary["robots"].items():
+            flagged = [at for who, hovering, at in opened if who == rid and hovering]
+            assert r["hovering_requests"] == len(flagged), rid
+            # noiseless: the nearest 3 are exact repeats of the state, all one action
+            for at in flagged:
+                assert len(at) >= 3 and len(set(at)) == 1, (rid, at)
+            for who, hovering, at in opened:
+                if who == rid and not hovering:
+                    assert len(at) < 3 or len(set(at)) > 1, (rid, at)
+        assert sum(r["hovering_requests"] for r in summary["robots"].values()) > 0
+    finally:
+        s.close()

@@ -538,3 +538,16 @@ def test_runner_ups_tied_at_zero_take_the_most_cautious_boundary() -> None:
         d = learner.decide(reading)
         assert d.confidence == 1.0 and d.boundary == (names[a], names[cautious]), d
         assert d.confidence_threshold == 1.0 and not d.autonomous
+
+
+def test_neighbour_labels_are_the_nearest_stored_actions_within_the_distance_threshold():
+    X = np.array([[0.0, 0.0]] * 4 + [[0.1, 0.0], [10.0, 10.0], [10.0, 10.1]])
+    y = ["Wait", "Wait", "Wait", "Leave", "Wait", "Sort", "Sort"]
+    learner = CBALearner("gmm", random_state=0).fit(X, y)
+    near = learner.neighbour_labels(np.zeros(2), 5)
+    assert len(near) == 5 and near.count("Wait") == 4 and near.count("Leave") == 1
+    assert learner.neighbour_labels(np.array([10.0, 10.05]), 3) == ["Sort", "Sort"]
+    assert learner.neighbour_labels(np.array([50.0, -50.0]), 3) == []  # beyond the gate
+    assert CBALearner("gmm").fit(np.zeros((0, 2)), []).neighbour_labels(np.zeros(2), 3) == []
+    with pytest.raises(NotFittedError):
+        CBALearner("gmm").neighbour_labels(np.zeros(2), 3)
