@@ -323,34 +323,34 @@ def contradicted_labels(
     share: float,
     min_neighbours: int,
 ) -> NDArray[np.bool_]:
-    """Which demonstrations are contradicted by their neighbourhood: the nearest
-    ``min_neighbours`` other demonstrations, and every other one as close as the farthest
-    of them, all lie within ``radius`` of it, and at least ``share`` of them carry one and
-    the same action other than its own.
+    """Which demonstrations are contradicted by their neighbourhood: at least
+    ``min_neighbours`` other demonstrations around one, and at least ``share`` of them
+    carry one and the same action other than its own. Around a state repeated exactly
+    at least ``min_neighbours`` times means its repeats; otherwise everything within
+    ``radius``.
 
     Such a point is a mislabel (a wrong key, a label stored with a later state), not a
     boundary: the same situation was shown, nearly always, with another action. This is
     Wilson's edited nearest neighbour rule (IEEE Trans. SMC 1972), asking for a
     consensus of the neighbours rather than a plain majority, so that a state shown
-    with mixed labels stays a boundary. The neighbourhood grows from the nearest
-    outwards, ties included, rather than taking everything within ``radius``: a state
-    repeated exactly (an empty queue) is judged by its repeats, not diluted by the
-    different states that happen to lie within the gate. ``radius`` 0 counts exact
-    repeats only.
+    with mixed labels stays a boundary. Exact repeats (an empty queue reads the same
+    every time) are judged among themselves, not diluted by the different states that
+    happen to lie within ``radius``; a rare state that is right (a pass when the
+    teammate's queue is empty) has no such repeats and keeps the wider, more tolerant
+    neighbourhood, where its few like it still count. ``radius`` 0 counts exact repeats
+    only.
     """
     out = np.zeros(len(y_idx), dtype=bool)
     if len(y_idx) <= min_neighbours:
         return out
     tree = cKDTree(points)
-    # the k-th nearest other demonstration (k + 1 with the point itself)
-    kth, _ = tree.query(points, k=min_neighbours + 1)
-    reach = kth[:, -1]
-    for i in np.flatnonzero(reach <= radius):
-        # ties included; the slack keeps the k-th itself in despite rounding
-        near = tree.query_ball_point(points[i], r=reach[i] * (1 + 1e-9) + 1e-12)
-        labels = y_idx[[j for j in near if j != i]]
-        if len(labels) < min_neighbours:
+    repeats = tree.query_ball_point(points, r=1e-12)
+    around = tree.query_ball_point(points, r=max(radius, 1e-12))
+    for i, (same, near) in enumerate(zip(repeats, around, strict=True)):
+        near = same if len(same) > min_neighbours else near  # both include the point
+        if len(near) <= min_neighbours:
             continue
+        labels = y_idx[[j for j in near if j != i]]
         counts = np.bincount(labels)
         top = int(counts.argmax())
         out[i] = top != y_idx[i] and counts[top] >= share * len(labels)

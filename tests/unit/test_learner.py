@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
+from scipy.spatial import cKDTree
 from sklearn.base import clone
 from sklearn.linear_model import LogisticRegression
 from sklearn.neighbors import KNeighborsClassifier
@@ -251,8 +252,8 @@ def test_a_repeated_state_is_judged_by_its_repeats_not_by_the_states_around_it()
     (0, 0, 0, 1, 1) was labelled Wait 16 times and Leave twice by mistake. The distance
     gate is wide there (0/1 flags), so everything within it also held the Wait-or-Pass
     states next door and only 72 % of it was Wait: no consensus, the two Leaves counted
-    as a boundary, and B asked and withdrew there hundreds of times. Its nearest
-    neighbours are its own repeats, 16 of 17 Wait: the Leaves are label noise."""
+    as a boundary, and B asked and withdrew there hundreds of times. Its exact repeats
+    are 16 of 17 Wait: the Leaves are label noise."""
     rng = np.random.default_rng(5)
     repeated = np.zeros((18, 2))
     y = ["Wait"] * 16 + ["Leave"] * 2
@@ -266,6 +267,31 @@ def test_a_repeated_state_is_judged_by_its_repeats_not_by_the_states_around_it()
     # everything within the radius: 15 Wait of 27 others for a Leave, 56 %, no consensus
     within = [j for j in range(len(X)) if np.linalg.norm(X[j] - X[16]) <= radius and j != 16]
     assert sum(y[j] == "Wait" for j in within) / len(within) < 0.8
+
+
+def test_a_rare_right_label_among_similar_states_is_not_label_noise() -> None:
+    """Task 2 shared with the fast teacher (no mistakes): a yellow ball is passed when
+    only the teammate's queue is empty, and sorted right otherwise; the pass is rare. Its
+    5 nearest demonstrations are mostly yellow balls sorted right (the flag is one
+    feature of five), so a nearest-neighbour rule took the right label for noise and
+    fitted without it (one robot in 6 of 10 stores). Without exact repeats a state is
+    judged among everything within the distance threshold, where the pass has company."""
+    rng = np.random.default_rng(2)
+    parts, y = [], []
+    for centre, flag, action, n in (
+        ((1.0, 0.0, 0.0), 0.0, "SortRight", 8),
+        ((1.0, 0.0, 0.0), 1.0, "PassRamp", 2),
+        ((0.0, 1.0, 0.0), 0.0, "SortLeft", 8),
+        ((0.0, 1.0, 0.0), 1.0, "PassRamp", 3),
+        ((0.0, 0.0, 1.0), 0.0, "PassRamp", 8),
+    ):
+        parts.append(np.column_stack([np.array(centre) + rng.normal(0, 0.05, (n, 3)), [flag] * n]))
+        y += [action] * n
+    X = np.vstack(parts)
+    idx = np.unique(y, return_inverse=True)[1]
+    assert not contradicted_labels(X, idx, 3.0, 0.8, 5).any()
+    nearest = cKDTree(X).query(X[8:10], k=6)[1][:, 1:]  # the two yellow passes' 5 nearest
+    assert all(sum(y[j] == "SortRight" for j in row) >= 4 for row in nearest)
 
 
 def test_a_state_shown_with_two_actions_alike_still_asks() -> None:
