@@ -28,7 +28,8 @@ The rules, per identity (``S`` is ``flexmlfd/<session>``):
 - ``world`` may publish ``S/robot/<rid>/obs``, ``S/robot/<rid>/act/done``,
   ``S/world/clock``, ``S/world/snapshot``, the simulator-only ``S/sim/truth`` and
   ``S/sim/robot/<id>/act_truth``, and its token ``S/world/alive``;
-- ``viewer`` publishes nothing; it may query ``S/robot/*/request``;
+- ``viewer`` publishes nothing; it may query ``S/robot/*/request`` and hold a token
+  ``S/viewer/<id>`` (its presence, for ``flexmlfd list``);
 - the other routers of a mesh (``--router``) are trusted: they forward their own
   clients' traffic, which their own ACL has checked;
 - anyone else — a client with a certificate of the CA but an unknown name, or an unknown
@@ -217,6 +218,10 @@ def access_control(
             ),
             _rule("world token", "ingress", ["liveliness_token"], [k.world_token]),
         ],
+    )
+    grant(
+        VIEWER,
+        [_rule("viewer token", "ingress", ["liveliness_token"], [k.all_viewer_tokens])],
     )
     # A router of a mesh is known by its user name on the links it opened (user identity),
     # and by its certificate's common name on every TLS link: the router that accepts a

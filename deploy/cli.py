@@ -226,6 +226,7 @@ def cmd_view(args: argparse.Namespace) -> int:
         web_port=args.web_port,
         open_browser=args.open_browser,
         recording_id=args.recording_id or "",
+        viewer_id=args.viewer_id,
     )
     run(cfg, stop_on_signals())
     return 0
@@ -502,6 +503,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--open-browser", action="store_true", help="open the web viewer (--serve)")
     g.add_argument(
         "--recording-id", default=None, help="Rerun recording id (default flexmlfd-SESSION)"
+    )
+    g.add_argument(
+        "--viewer-id",
+        default="",
+        help="name of this bridge's presence token, shown by flexmlfd list (default view-PID)",
     )
     add_session_arguments(p, with_session=False)
     p.set_defaults(func=cmd_view)

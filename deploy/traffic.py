@@ -248,7 +248,8 @@ def list_session(
                 _on_status(keys, members, *item)
         for h in handles:
             h.close()
-    rows = sorted(members.values(), key=lambda m: ({"world": 0, "hub": 1}.get(m.kind, 2), m.name))
+    order = {"world": 0, "hub": 1, "robot": 2, "viewer": 3}
+    rows = sorted(members.values(), key=lambda m: (order.get(m.kind, 4), m.name))
     if not rows:
         print(f"nobody in session {keys.session!r} (is the router reachable?)", file=stream)
     for m in rows:
@@ -266,7 +267,12 @@ def _on_token(keys: Keys, members: dict, key: str, alive: bool) -> None:
         parsed = keys.parse(key)
     except FlexmlfdError:
         return
-    kinds = {KeyKind.ROBOT_TOKEN: "robot", KeyKind.HUB_TOKEN: "hub", KeyKind.WORLD_TOKEN: "world"}
+    kinds = {
+        KeyKind.ROBOT_TOKEN: "robot",
+        KeyKind.HUB_TOKEN: "hub",
+        KeyKind.WORLD_TOKEN: "world",
+        KeyKind.VIEWER_TOKEN: "viewer",
+    }
     if parsed.kind in kinds:
         name = parsed.owner or "world"
         _member(members, kinds[parsed.kind], name).online = alive

@@ -187,7 +187,8 @@ class ViewerConfig:
     Every bridge of a session uses the same ``recording_id`` (default
     ``flexmlfd-<session>``), so several processes can log into one recording.
     ``traffic_period`` is in simulation seconds; ``fetch_timeout`` (wall seconds) bounds
-    the query for the robots' open requests at start (0: do not ask).
+    the query for the robots' open requests at start (0: do not ask). ``viewer_id`` names
+    the bridge's liveliness token (``viewer/<id>``; default ``view-<pid>``).
     """
 
     scenario: Scenario
@@ -203,6 +204,7 @@ class ViewerConfig:
     traffic_period: float = 1.0
     fetch_timeout: float = 1.0
     hub_ids: tuple[str, ...] = ("hub",)
+    viewer_id: str = ""
 
     def __post_init__(self) -> None:
         if not isinstance(self.scenario, Scenario):
@@ -237,6 +239,12 @@ class ViewerConfig:
             )
         if not self.recording_id:
             object.__setattr__(self, "recording_id", f"flexmlfd-{self.scenario.session}")
+        if not self.viewer_id:
+            object.__setattr__(self, "viewer_id", f"view-{os.getpid()}")
+        try:
+            check_id(self.viewer_id, "viewer id")
+        except ProtocolError as exc:
+            raise ConfigError("viewer_id", str(exc)) from None
         for name in ("traffic_period", "fetch_timeout"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -921,6 +929,8 @@ class ViewerBridge:
             self._event(f"hub {parsed.owner} {word}")
         elif parsed.kind is KeyKind.WORLD_TOKEN:
             self._event(f"world {word}")
+        elif parsed.kind is KeyKind.VIEWER_TOKEN:
+            self._event(f"viewer {parsed.owner} {word}")
 
     # -- periodic -----------------------------------------------------------------------------
     def tick(self, batch: int = 0) -> None:
@@ -1045,6 +1055,7 @@ def run(cfg: ViewerConfig, stop: threading.Event | None = None) -> Traffic:
                 transport.watch_liveliness(
                     keys.everything, lambda key, alive: presence.push(key, b"1" if alive else b"")
                 ),
+                transport.declare_token(keys.viewer_token(cfg.viewer_id)),
             ]
             if cfg.fetch_timeout > 0:
                 for key, payload in transport.get(

@@ -43,6 +43,7 @@ class KeyKind(StrEnum):
     SHARED = "shared"
     COMM = "comm"
     HUB_TOKEN = "hub"
+    VIEWER_TOKEN = "viewer"
     TEACHER = "teacher"
     WORLD_TOKEN = "world/alive"
     CLOCK = "world/clock"
@@ -151,6 +152,10 @@ class Keys:
         """Teacher telemetry of a hub: queue, who is served, load."""
         return f"{self.hub_token(hid)}/teacher"
 
+    def viewer_token(self, vid: str) -> str:
+        """Liveliness token of a viewer bridge (presence; ``flexmlfd list`` shows it)."""
+        return f"{self.root}/viewer/{check_id(vid, 'viewer id')}"
+
     @property
     def world_token(self) -> str:
         """Liveliness token of the world process."""
@@ -201,6 +206,10 @@ class Keys:
     def all_hub_tokens(self) -> str:
         return f"{self.root}/hub/*"
 
+    @property
+    def all_viewer_tokens(self) -> str:
+        return f"{self.root}/viewer/*"
+
     def all_robots(self, suffix: str) -> str:
         """``robot/*/<suffix>``, e.g. ``all_robots("request")``."""
         return f"{self.root}/robot/*/{suffix}"
@@ -237,6 +246,8 @@ def _parse(session: str, key: str) -> ParsedKey:
             return ParsedKey(KeyKind.HUB_TOKEN, hid)
         if rest[1:] == ("teacher",):
             return ParsedKey(KeyKind.TEACHER, hid)
+    elif head == "viewer" and len(rest) == 1:
+        return ParsedKey(KeyKind.VIEWER_TOKEN, check_id(rest[0], "viewer id"))
     elif head == "world" and rest in (("clock",), ("snapshot",), ("alive",)):
         return ParsedKey(KeyKind(f"world/{rest[0]}"))
     elif head == "sim" and rest == ("truth",):

@@ -45,6 +45,8 @@ def test_echo_list_and_hz_read_a_live_session(tmp_path, session_name, processes)
         processes.start(f"robot-{rid}", "robot", TASK1, "--id", rid, *args)
     processes.start("world", "world", TASK1, *args)
     processes.start("hub", "hub", TASK1, *args, "--no-exit")
+    rrd = str(tmp_path / "view.rrd")
+    processes.start("view", "view", TASK1, *args, "--save", rrd, "--viewer-id", "lab-screen")
 
     # echo: the first demonstrations, decoded
     lines = _cli("echo", args, "robot/*/demo", "--json", "--count", "2", "--duration", "120")
@@ -57,13 +59,14 @@ def test_echo_list_and_hz_read_a_live_session(tmp_path, session_name, processes)
     pretty = _cli("echo", args, "--robot", "B", "--kind", "status", "--count", "1")
     assert re.match(r"robot/B/status  t=[\d.]+ status from B: mode=\w+ ", pretty), pretty
 
-    # list: both robots with their mode, the hub and the world
+    # list: both robots with their mode, the hub, the world and the viewer bridge
     listed = _cli("list", args, "--listen-for", "3")
     for rid in ("A", "B"):
         mode = r"(starting|autonomous|waiting|taught|held)"
         assert re.search(rf"^robot +{rid} +online +{mode} +demos \d+", listed, re.M), listed
     assert re.search(r"^hub +hub +online +teacher scripted", listed, re.M), listed
     assert re.search(r"^world +world +online +t = [\d.]+ s \(sim\), speed 5", listed, re.M)
+    assert re.search(r"^viewer +lab-screen +online", listed, re.M), listed
 
     # hz: robot A's observation rate, against what a probe counts over the same seconds
     net = SessionConfig(session=session_name, connect=(endpoint,), multicast=False)
