@@ -13,7 +13,13 @@ can catch the project's errors without catching programming mistakes::
     │   └── RobotBusyError
     ├── LearnerError         the learner was misused
     │   └── NotFittedError   asked to decide before it was fitted
-    └── StoreError           the robot's demonstration database failed
+    ├── StoreError           the robot's demonstration database failed
+    └── raised above this layer, beside the code that raises them:
+        HubConflictError     teacher_hub.node: another hub already serves the session
+        RepairError          teacher_hub.repair: a listing or an edit could not be done
+        TeacherFunctionError teacher_hub.function: a teacher function raised or misanswered
+        RunFailedError       deploy.api: the run ended without the hub finishing
+        WaitTimeout          deploy.api: Session.wait gave up (also a TimeoutError)
 """
 
 from __future__ import annotations
