@@ -36,12 +36,12 @@ test: $(STAMP) system-tools
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -m "not slow" --durations=20
 	$(MAKE) test-slow
 
 # Long end-to-end tests; pytest's exit code 5 means none are collected, which is fine.
 test-slow: $(STAMP) system-tools
-	$(BIN)/python -m pytest -m slow; rc=$$?; [ $$rc -eq 0 ] || [ $$rc -eq 5 ]
+	$(BIN)/python -m pytest -m slow --durations=0; rc=$$?; [ $$rc -eq 0 ] || [ $$rc -eq 5 ]
 
 # Every figure of docs/performance.md, each beside its baseline (several minutes).
 bench: $(STAMP)

@@ -17,6 +17,7 @@ from tests.fixtures.processes import REPO, free_port
 pytestmark = pytest.mark.integration
 
 
+@pytest.mark.slow  # teaches Task 1 to completion
 def test_worked_example_teaches_task1(tmp_path):
     (example,) = re.findall(r"```python\n(.*?)```", (REPO / "docs/api.md").read_text(), re.S)
     data = tmp_path / "run"

@@ -83,6 +83,7 @@ def test_up_with_the_tui_teacher_in_its_own_terminal(tmp_path, session_name):
     assert result["robots"][rid]["demonstrations"] == 1
 
 
+@pytest.mark.slow  # teaches Task 1 to completion
 def test_up_with_no_teacher_ends_when_an_attached_hub_is_done(tmp_path, session_name, processes):
     """up --teacher none starts no hub and prints how to attach one; a scripted hub
     attached from another process teaches the fleet, and its evaluation ending ends the
