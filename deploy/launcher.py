@@ -239,10 +239,17 @@ def wait_for_port(endpoint: str, deadline: float) -> bool:
     return False
 
 
+#: Wall seconds a child waits for the router (``--wait``). The router's port is open
+#: before any client starts; the margin is for a hundred processes starting at once on
+#: a small machine, and for a child restarted while the router restarts too.
+CHILD_ROUTER_WAIT = 30.0
+
+
 def plan_children(cfg: LaunchConfig) -> list[Child]:
     sc = cfg.scenario
     logs = sc.data_path / "logs"
     children = []
+    common = [*cfg.child_args, "--wait", f"{CHILD_ROUTER_WAIT:g}"]
     if sc.network.router:
         children.append(
             Child(
@@ -256,7 +263,7 @@ def plan_children(cfg: LaunchConfig) -> list[Child]:
         children.append(
             Child(
                 f"robot-{rid}",
-                _cli("robot", *cfg.child_args, "--id", rid),
+                _cli("robot", *common, "--id", rid),
                 logs / f"robot-{rid}.log",
                 role="robot",
             )
@@ -264,27 +271,23 @@ def plan_children(cfg: LaunchConfig) -> list[Child]:
     kind = cfg.teacher_kind
     if kind == "tui":  # the UI owns the terminal; the hub logs to the file it is given
         hub_log = logs / "hub.log"
-        argv = _cli(
-            "hub", *cfg.child_args, "--quiet", "--teacher", kind, "--log-file", str(hub_log)
-        )
+        argv = _cli("hub", *common, "--quiet", "--teacher", kind, "--log-file", str(hub_log))
         children.append(Child("hub", argv, hub_log, role="hub", terminal=True))
     elif kind != "none":
-        argv = _cli("hub", *cfg.child_args, "--quiet", "--teacher", kind)
+        argv = _cli("hub", *common, "--quiet", "--teacher", kind)
         children.append(Child("hub", argv, logs / "hub.log", role="hub"))
     if cfg.view:
         outputs = ["--save", str(cfg.recording)] + ([f"--{cfg.view}"] if cfg.view != "save" else [])
         children.append(
             Child(
                 "view",
-                _cli("view", *cfg.child_args, *outputs),
+                _cli("view", *common, *outputs),
                 logs / "view.log",
                 optional=True,
                 role="view",
             )
         )
-    children.append(
-        Child("world", _cli("world", *cfg.child_args), logs / "world.log", role="world")
-    )
+    children.append(Child("world", _cli("world", *common), logs / "world.log", role="world"))
     return children
 
 

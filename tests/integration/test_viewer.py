@@ -107,7 +107,8 @@ def test_up_view_starts_the_bridge_as_an_optional_child(scenario):
     assert view.optional
     argv = view.argv[view.argv.index("view") :]
     assert argv[1:4] == ["task1.toml", "--session", scenario.session]
-    assert argv[4:] == ["--save", str(scenario.data_path / "session.rrd"), "--serve"]
+    assert argv[4:6] == ["--wait", "30"]  # the router is up: only a loaded start waits
+    assert argv[6:] == ["--save", str(scenario.data_path / "session.rrd"), "--serve"]
     names = [c.name for c in plan_children(cfg)]
     assert names.index("view") < names.index("world")  # attached before the clock starts
     assert "view" not in [c.name for c in plan_children(LaunchConfig(scenario, []))]
