@@ -794,14 +794,14 @@ def run_fleet(cfg: FleetConfig, say: Callable[[str], None] = lambda _m: None) ->
             for rid in sc.robot_ids:
                 if cfg.kind == "robot":
                     argv = ["-m", "deploy.cli", "robot", str(scenario_path), "--id", rid]
-                    argv += ["--log-level", "WARNING"]
+                    # a hundred robots start at once: give each time to reach the router
+                    argv += ["--log-level", "WARNING", "--wait", "120"]
                 else:
                     argv = [script, "--role", "bare", *common, "--id", rid]
                 fleet.append(_start_logged(children, argv, logs / f"{rid}.log"))
+            world_argv = ["-m", "deploy.cli", "world", str(scenario_path), "--wait", "120"]
             world = _start_logged(
-                children,
-                ["-m", "deploy.cli", "world", str(scenario_path), "--log-level", "WARNING"],
-                logs / "world.log",
+                children, [*world_argv, "--log-level", "WARNING"], logs / "world.log"
             )
             word = lines.wait_for(["FLOWING", "TIMEOUT"], startup_timeout + 30)
             result["startup_s"] = time.monotonic() - t_start
