@@ -8,7 +8,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from types import TracebackType
 
@@ -85,8 +85,12 @@ class BackgroundLearner:
         self._native_threads = native_threads
         self.fit_in = fit_in
         self._executor: ProcessPoolExecutor | None = None
+        self._worker_ready: Future | None = None
         if fit_in == "process":
             self._executor = self._new_executor()
+            # spawn (fork + exec) the worker now, before any zenoh session opens; submit
+            # returns once the process exists, and it imports on its own (wait_ready)
+            self._worker_ready = self._executor.submit(_ready)
         # Built once: discovering the native libraries costs ~1-6 ms of GIL-holding work.
         self._pools = ThreadpoolController()
         self._cond = threading.Condition()
@@ -188,10 +192,13 @@ class BackgroundLearner:
             initializer=_exit_with_parent,
             initargs=(os.getpid(),),
         )
-        # spawn (fork + exec) the worker now, before any zenoh session opens; submit
-        # returns once the process exists, while it imports on its own
-        executor.submit(_ready)
         return executor
+
+    def wait_ready(self, timeout: float | None = None) -> None:
+        """Wait until the fit worker has imported what a fit needs (at once when fits run
+        in this process), so the first fit after it takes a fit's time, not a start's."""
+        if self._worker_ready is not None:
+            self._worker_ready.result(timeout=timeout)
 
     def _fit(self, X: np.ndarray, labels: list[str]) -> CBALearner:
         if self._executor is None:

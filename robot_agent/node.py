@@ -84,6 +84,7 @@ def make_learner_factory(cfg: RobotConfig) -> Callable[[], CBALearner]:
 
 
 WORLD_LOST = "world was unreachable while the action ran; abandoned"
+WORKER_START_TIMEOUT = 120.0  # wall seconds for the fit worker to import (a crowded start)
 
 
 def abandon_action(agent: RobotAgent, reason: str = WORLD_LOST) -> bool:
@@ -142,6 +143,8 @@ def run(cfg: RobotConfig, stop: threading.Event | None = None) -> None:
     learner = BackgroundLearner(make_learner_factory(cfg), fit_in=spec.fit_in)
     try:
         with ZenohTransport(cfg.network) as transport:
+            # the world starts its clock once every robot is there: be ready to fit first
+            learner.wait_ready(WORKER_START_TIMEOUT)
             agent = RobotAgent(
                 spec,
                 cfg.scenario.stop,
