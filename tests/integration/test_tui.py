@@ -30,7 +30,7 @@ from teacher_hub.node import HubConfig, HubConflictError, HubRuntime
 from teacher_hub.tui import HelpScreen, TeacherApp
 from teacher_hub.views import Phase
 from tests.fixtures.processes import REPO, Processes, free_port, wait_until
-from tests.fixtures.tmux import Tmux
+from tests.fixtures.tmux import Tmux, read_task1_request
 from world_sim.tasks.ballsort.oracles import task1
 from world_sim.tasks.ballsort.world import DEFAULT_RULES
 
@@ -430,12 +430,8 @@ def test_tui_in_a_real_terminal(tmp_path, session_name, processes):
         tmux.wait_for(r"▶ +A ", 10)
         tmux.wait_for(r"│\s+B\s+(offline|starting|waiting|autonomous)\s", 10)
         # robot A is selected: read its request the way a person would, and its ball
-        rid = tmux.wait_for(r"robot (A) ─", 10).group(1)
-        request = int(tmux.wait_for(r"request\s+#(\d+) open", 90).group(1))
-        truth = tmux.wait_for(r"station=(\d)\s+head=(\w+)", 10)
-        station = int(truth.group(1))
-        seen = {"station": station, "head": truth.group(2), "rule": DEFAULT_RULES[station]}
-        action = task1(rid, seen, {})
+        shown = read_task1_request(tmux, robot="A", timeout=90)
+        rid, request, action = shown.robot, shown.request_id, shown.right
         key = str(fleet.scenario().robot(rid).actions.names.index(action) + 1)
         tmux("send-keys", "-t", tmux.target, key)
         tmux.wait_for(rf"demonstrated {action} to {rid} \(request #{request}", 20)
@@ -496,15 +492,11 @@ def _tmux_hub(tmux: Tmux, fleet: Fleet, summary: Path) -> None:
 def _give_a_wrong_label(tmux: Tmux, fleet: Fleet, rid: str) -> str:
     """Read robot ``rid``'s request and its ball off the screen, as a person would, and
     press the key of an action the task's rules do not give; returns that action."""
-    tmux.wait_for(rf"robot ({rid}) ─", 10)
-    request = int(tmux.wait_for(r"request\s+#(\d+) open", 90).group(1))
-    truth = tmux.wait_for(r"station=(\d)\s+head=(\w+)", 10)
-    station = int(truth.group(1))
-    seen = {"station": station, "head": truth.group(2), "rule": DEFAULT_RULES[station]}
+    shown = read_task1_request(tmux, robot=rid, timeout=90)
     names = fleet.scenario().robot(rid).actions.names
-    wrong = next(a for a in names if a != task1(rid, seen, {}))
+    wrong = next(a for a in names if a != shown.right)
     tmux("send-keys", "-t", tmux.target, str(names.index(wrong) + 1))
-    tmux.wait_for(rf"demonstrated {wrong} to {rid} \(request #{request}", 20)
+    tmux.wait_for(rf"demonstrated {wrong} to {rid} \(request #{shown.request_id}", 20)
     return wrong
 
 

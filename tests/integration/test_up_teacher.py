@@ -18,9 +18,7 @@ import sys
 import pytest
 
 from tests.fixtures.processes import REPO, exit_code, free_port, wait_until
-from tests.fixtures.tmux import Tmux
-from world_sim.tasks.ballsort.oracles import task1
-from world_sim.tasks.ballsort.world import DEFAULT_RULES
+from tests.fixtures.tmux import Tmux, read_task1_request
 
 pytestmark = pytest.mark.integration
 
@@ -58,12 +56,8 @@ def test_up_with_the_tui_teacher_in_its_own_terminal(tmp_path, session_name):
     try:
         tmux("new-session", "-d", "-s", tmux.target, "-x", "150", "-y", "45", command)
         tmux.wait_for(r"robot\s+mode", 60)
-        rid = tmux.wait_for(r"robot ([AB]) ─", 10).group(1)
-        request = int(tmux.wait_for(r"request\s+#(\d+) open", 60).group(1))
-        truth = tmux.wait_for(r"station=(\d)\s+head=(\w+)", 10)
-        station = int(truth.group(1))
-        seen = {"station": station, "head": truth.group(2), "rule": DEFAULT_RULES[station]}
-        action = task1(rid, seen, {})
+        shown = read_task1_request(tmux)
+        rid, request, action = shown.robot, shown.request_id, shown.right
         names = ("SortLeft", "SortRight", "PassRamp", "Wait", "Leave")
         tmux("send-keys", "-t", tmux.target, str(names.index(action) + 1))
         tmux.wait_for(rf"demonstrated {action} to {rid} \(request #{request}", 20)
