@@ -26,6 +26,7 @@ def flexmlfd(*args: str, timeout: float) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow  # runs the scalability study in small
 def test_scale_runs_each_cell_and_reports_load_time_and_memory(tmp_path):
     out = tmp_path / "scale"
     done = flexmlfd(
@@ -65,6 +66,7 @@ def test_scale_runs_each_cell_and_reports_load_time_and_memory(tmp_path):
     assert (out / "scale.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow  # runs trials to completion
 def test_experiment_tabulates_trials_of_a_task(tmp_path):
     out = tmp_path / "exp"
     done = flexmlfd(
