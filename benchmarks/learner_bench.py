@@ -92,7 +92,7 @@ def threshold_time(learner: CBALearner, X: np.ndarray, y: list[str], repeats: in
     The out-of-fold probabilities they start from are the cross-validation fits, which
     are part of the re-learn time, not of this.
     """
-    Xd = ((X - learner.mean_) / learner.scale_)[:, learner.distance_features_]
+    Xd = X / learner.distance_scale_
     y_idx = np.searchsorted(learner.classes_, np.array(y))
     names = tuple(str(c) for c in learner.classes_)
     best = math.inf

@@ -455,7 +455,7 @@ class _Policy:
     n_features: int
     mean: NDArray[np.float64]
     scale: NDArray[np.float64]
-    distance_features: NDArray[np.intp] | None
+    distance_scale: NDArray[np.float64]
     tree: cKDTree | None
     distance_threshold: float
     classes: tuple[str, ...]
@@ -476,7 +476,13 @@ class CBALearner(BaseEstimator):
     Thresholds, recomputed from the data by every ``fit``:
 
     - distance: ``distance_multiplier`` times the mean nearest-neighbour distance among the
-      distinct demonstrated states, in standardised feature space, via a KD-tree.
+      distinct demonstrated states (KD-tree), never below ``min_distance_threshold``.
+      Every feature counts, in units of its width: ``feature_widths`` (the scenario's
+      declared ranges, high - low), else its spread in the data, else 1 while it has
+      been constant. Declared widths keep the gate's units fixed as data arrive, and the
+      floor (5 % of every width by default) keeps it from shrinking below sensor noise
+      as readings pile up in one place: without it, a one-feature robot whose readings
+      are noisy asks about every reading beyond the extremes seen so far, for ever.
     - confidence: ``cv``-fold stratified out-of-fold probabilities (shuffled with
       ``random_state``) of the same classifier; per boundary, the mean confidence of the
       points misclassified on it (see :func:`boundary_thresholds`). A boundary with no
@@ -504,13 +510,14 @@ class CBALearner(BaseEstimator):
     - no data (fit on an (0, d) array): every decision is NO_DATA; the robot asks.
     - one action only: no classifier; confidence 1.0, boundary None and confidence
       threshold 0.0, so only the distance gates autonomy.
-    - fewer than two distinct states: no distance scale, threshold 0; the robot acts only
-      at exactly a demonstrated state (hence ``<=``: an exact repeat, distance 0, passes).
+    - fewer than two distinct states: no mean distance; the threshold is the floor, and
+      with ``min_distance_threshold=0`` the robot acts only at exactly a demonstrated
+      state (hence ``<=``: an exact repeat, distance 0, passes).
     - duplicate states with different labels: nothing special; the classifier's
       probability there is split between the labels and the boundary's threshold is set
       by those very errors, so the robot asks there.
-    - constant features: scale 1 (no division by zero); the distance ignores them, the
-      classifier still sees them (standardised to 0 in the data).
+    - constant features: scale 1 (no division by zero) unless a width is declared; the
+      distance sees a first-ever value of one, the classifier sees it standardised.
     - NaN/inf in X, or X and y of different lengths: LearnerError.
 
     Classifiers (``classifier``): ``"svm"``, a :class:`CalibratedSVC` (RBF, ``C``,
@@ -523,6 +530,8 @@ class CBALearner(BaseEstimator):
         self,
         classifier: str | Any = "svm",
         distance_multiplier: float = 3.0,
+        min_distance_threshold: float = 0.05,
+        feature_widths: Sequence[float | None] | None = None,
         default_confidence_threshold: float = 0.7,
         max_confidence_threshold: float = 0.95,
         label_noise_share: float = 0.8,
@@ -535,6 +544,8 @@ class CBALearner(BaseEstimator):
     ) -> None:
         self.classifier = classifier
         self.distance_multiplier = distance_multiplier
+        self.min_distance_threshold = min_distance_threshold
+        self.feature_widths = feature_widths
         self.default_confidence_threshold = default_confidence_threshold
         self.max_confidence_threshold = max_confidence_threshold
         self.label_noise_share = label_noise_share
@@ -558,6 +569,23 @@ class CBALearner(BaseEstimator):
                 raise ConfigError(name, f"must be a finite number > 0, got {value!r}")
 
         positive("distance_multiplier", self.distance_multiplier)
+        floor = self.min_distance_threshold
+        if not (isinstance(floor, Real) and not isinstance(floor, bool) and 0 <= floor < 1):
+            raise ConfigError("min_distance_threshold", f"must be in [0, 1), got {floor!r}")
+        widths = self.feature_widths
+        if widths is not None:
+            entries = list(widths) if isinstance(widths, Sequence | np.ndarray) else [widths]
+            bad = [
+                w
+                for w in entries
+                if w is not None
+                and not (isinstance(w, Real) and not isinstance(w, bool) and 0 < w < math.inf)
+            ]
+            if isinstance(widths, str) or bad:
+                raise ConfigError(
+                    "feature_widths",
+                    f"must be None or a sequence of widths > 0 or None, got {widths!r}",
+                )
         t = self.default_confidence_threshold
         if not (isinstance(t, Real) and not isinstance(t, bool) and 0.0 <= t <= 1.0):
             raise ConfigError("default_confidence_threshold", f"must be in [0, 1], got {t!r}")
@@ -598,6 +626,18 @@ class CBALearner(BaseEstimator):
             raise ConfigError("classifier", "needs fit and predict_proba")
         return clone(self.classifier)
 
+    def _distance_scale(self, d: int, spread: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Each feature's unit in the distance: its declared width, else its spread in the
+        data, else 1 (a feature constant so far, in raw units)."""
+        scale = np.where(spread > 0, spread, 1.0)
+        if self.feature_widths is None:
+            return scale
+        widths = list(self.feature_widths)
+        if len(widths) != d:
+            raise LearnerError(f"feature_widths has {len(widths)} entries for {d} features")
+        declared = np.array([np.nan if w is None else float(w) for w in widths])
+        return np.where(np.isnan(declared), scale, declared)
+
     @staticmethod
     def _check_data(X: ArrayLike, y: Sequence[str]) -> tuple[NDArray[np.float64], list[str]]:
         try:
@@ -636,30 +676,34 @@ class CBALearner(BaseEstimator):
         if n == 0:
             self.mean_ = np.zeros(d)
             self.scale_ = np.ones(d)
-            self.distance_features_ = np.arange(d)
+            self.distance_scale_ = self._distance_scale(d, np.zeros(d))
             self.mean_nn_distance_ = 0.0
             self.distance_threshold_ = 0.0
             self._policy = _Policy(
-                d, self.mean_, self.scale_, None, None, 0.0, (), None, (), default
+                d, self.mean_, self.scale_, self.distance_scale_, None, 0.0, (), None, (), default
             )
             return self
 
         self.mean_ = X.mean(axis=0)
-        varying = np.ptp(X, axis=0) > 0
-        self.scale_ = np.where(varying, X.std(axis=0), 1.0)
+        spread = X.std(axis=0)
+        self.scale_ = np.where(spread > 0, spread, 1.0)
         Xs = (X - self.mean_) / self.scale_
-        # With one distinct state nothing varies; then all features measure "exactly here".
-        self.distance_features_ = np.flatnonzero(varying) if varying.any() else np.arange(d)
-        all_features = len(self.distance_features_) == d
-        tree, self.mean_nn_distance_ = build_distance_index(Xs[:, self.distance_features_])
-        self.distance_threshold_ = float(self.distance_multiplier) * self.mean_nn_distance_
+        # every feature counts in the distance, each in units of its declared width (else
+        # of its spread so far, else raw): a first-ever value is far from everything seen
+        self.distance_scale_ = self._distance_scale(d, spread)
+        Xd = X / self.distance_scale_
+        tree, self.mean_nn_distance_ = build_distance_index(Xd)
+        self.distance_threshold_ = max(
+            float(self.distance_multiplier) * self.mean_nn_distance_,
+            float(self.min_distance_threshold),
+        )
         # every demonstration with its label, repeats included (neighbour_labels)
-        self._labelled = (cKDTree(Xs[:, self.distance_features_]), np.array(labels, dtype=str))
+        self._labelled = (cKDTree(Xd), np.array(labels, dtype=str))
         # mislabels stay in the distance index; the classifier and its thresholds are
         # fitted on the rest (classes_ and oof_proba_ are theirs)
         if self.label_noise_share is not None:
             self.label_noise_ = contradicted_labels(
-                Xs[:, self.distance_features_],
+                Xd,
                 y_idx,
                 self.distance_threshold_,
                 float(self.label_noise_share),
@@ -700,7 +744,7 @@ class CBALearner(BaseEstimator):
             n_features=d,
             mean=self.mean_,
             scale=self.scale_,
-            distance_features=None if all_features else self.distance_features_,
+            distance_scale=self.distance_scale_,
             tree=tree,
             distance_threshold=self.distance_threshold_,
             classes=names,
@@ -733,8 +777,8 @@ class CBALearner(BaseEstimator):
         if labelled is None or k < 1:
             return []
         tree, labels = labelled
-        xs = (np.asarray(x, dtype=np.float64) - self.mean_) / self.scale_
-        dist, idx = tree.query(xs[self.distance_features_], k=min(k, len(labels)))
+        xd = np.asarray(x, dtype=np.float64) / self.distance_scale_
+        dist, idx = tree.query(xd, k=min(k, len(labels)))
         dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
         return [
             str(labels[i]) for d, i in zip(dist, idx, strict=True) if d <= self.distance_threshold_
@@ -757,9 +801,8 @@ class CBALearner(BaseEstimator):
             raise LearnerError("state contains NaN or inf")
         if p.tree is None:
             return Decision(None, 0.0, None, p.default_threshold, math.inf, 0.0, Reason.NO_DATA)
+        distance = float(p.tree.query(x / p.distance_scale)[0])
         xs = (x - p.mean) / p.scale
-        q = xs if p.distance_features is None else xs[p.distance_features]
-        distance = float(p.tree.query(q)[0])
         if p.proba is None:
             action, confidence, boundary, threshold = p.classes[0], 1.0, None, 0.0
         else:

@@ -78,9 +78,26 @@ def check_learner(spec: RobotSpec, field: str) -> None:
         raise ConfigError(f"{field}.{exc.field}", exc.reason) from None
 
 
+def feature_widths(cfg: RobotConfig) -> tuple[float | None, ...]:
+    """The declared width (high - low) of each state feature, in state-vector order; None
+    where the scenario declares no range (or a range of one value). ``<f>_sent`` takes
+    the range of ``f``."""
+    spec = cfg.scenario.robot(cfg.robot_id)
+    f = spec.features
+    sent = {f"{e}_sent": e for e in f.e}
+    names = f.names(spec.team(cfg.scenario.robot_ids))
+    bounds = [f.range_of(sent.get(name, name)) for name in names]
+    return tuple(b[1] - b[0] if b is not None and b[1] > b[0] else None for b in bounds)
+
+
 def make_learner_factory(cfg: RobotConfig) -> Callable[[], CBALearner]:
-    """A picklable factory (it may be sent to the fit process) of this robot's learner."""
-    return functools.partial(CBALearner, **learner_params(cfg.scenario.robot(cfg.robot_id)))
+    """A picklable factory (it may be sent to the fit process) of this robot's learner;
+    the distance gate measures each feature in units of its declared range."""
+    params = {
+        "feature_widths": feature_widths(cfg),
+        **learner_params(cfg.scenario.robot(cfg.robot_id)),
+    }
+    return functools.partial(CBALearner, **params)
 
 
 WORLD_LOST = "world was unreachable while the action ran; abandoned"

@@ -15,6 +15,7 @@ forgotten, with their current actions.
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import time
 from dataclasses import dataclass
@@ -96,6 +97,8 @@ class DemoStore:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
+            if not self.path.exists():
+                self._create()
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
@@ -104,6 +107,19 @@ class DemoStore:
             self._check_meta(features)
         except sqlite3.Error as exc:
             raise StoreError(f"cannot open demonstration store {self.path}: {exc}") from exc
+
+    def _create(self) -> None:
+        """Create the store beside its path and move it in: whoever finds the file (a
+        ``demos list`` of a robot just starting) finds its tables."""
+        draft = self.path.with_name(self.path.name + ".new")
+        draft.unlink(missing_ok=True)  # a draft left by a crash holds nothing
+        db = sqlite3.connect(draft, isolation_level=None)
+        try:
+            db.execute("PRAGMA journal_mode=WAL")
+            db.executescript(_SCHEMA)
+        finally:
+            db.close()
+        os.replace(draft, self.path)
 
     def _migrate(self) -> None:
         """Bring an older store to this schema in place (one transaction): add the

@@ -16,6 +16,7 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.neighbors import KNeighborsClassifier
 
 from protocol.errors import ConfigError, LearnerError, NotFittedError
+from protocol.scenario import load_scenario
 from robot_agent.learner import (
     CBALearner,
     Decision,
@@ -24,6 +25,8 @@ from robot_agent.learner import (
     build_distance_index,
     contradicted_labels,
 )
+from robot_agent.node import RobotConfig, feature_widths, make_learner_factory
+from tests.fixtures.paths import BALLSORT, BEACON
 
 CLASSIFIERS = ["svm", "gmm"]
 SLOW = settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -155,11 +158,66 @@ def test_one_action_is_gated_by_distance_only(kind: str) -> None:
     assert learner.decide([100.0, 100.0]).reason is Reason.FAR_FROM_DATA
 
 
-def test_single_distinct_state_acts_only_exactly_there() -> None:
-    learner = CBALearner().fit([[0.0, 0.0, 0.0]] * 3, ["Wait"] * 3)
+def test_single_distinct_state_acts_only_exactly_there_without_a_floor() -> None:
+    learner = CBALearner(min_distance_threshold=0.0).fit([[0.0, 0.0, 0.0]] * 3, ["Wait"] * 3)
     assert learner.distance_threshold_ == 0.0
     assert learner.decide([0.0, 0.0, 0.0]).autonomous
     assert learner.decide([0.0, 0.0, 0.1]).reason is Reason.FAR_FROM_DATA
+
+
+def test_single_distinct_state_acts_within_the_floor_of_its_declared_ranges() -> None:
+    learner = CBALearner(feature_widths=[255.0, 255.0, 255.0]).fit(
+        [[0.0, 0.0, 0.0]] * 3, ["Wait"] * 3
+    )
+    assert learner.distance_threshold_ == learner.min_distance_threshold
+    assert learner.decide([0.0, 0.0, 10.0]).autonomous  # 4 % of the range
+    assert learner.decide([0.0, 0.0, 15.0]).reason is Reason.FAR_FROM_DATA  # 6 %
+
+
+def test_the_gate_does_not_shrink_below_the_floor_as_noisy_readings_pile_up() -> None:
+    """One noisy feature (a lamp: dark reads 0, lit 1, noise sd 0.05 in a declared range
+    of width 2): with the data's mean nearest-neighbour distance alone the gate narrows
+    like 1/n, and the readings beyond the extremes seen so far are asked about for ever.
+    The floor keeps nearly every fresh reading inside."""
+    rng = np.random.default_rng(11)
+    level = rng.integers(2, size=400).astype(float)
+    X = (level + rng.normal(0, 0.05, 400))[:, None]
+    y = ["SwitchOff" if v else "Wait" for v in level]
+    bare = CBALearner("gmm", min_distance_threshold=0.0, feature_widths=[2.0], random_state=0)
+    floored = CBALearner("gmm", feature_widths=[2.0], random_state=0)
+    fresh = (np.repeat([0.0, 1.0], 1000) + rng.normal(0, 0.05, 2000))[:, None]
+
+    def far(learner: CBALearner) -> float:
+        learner.fit(X, y)
+        return np.mean([learner.decide(x).reason is Reason.FAR_FROM_DATA for x in fresh])
+
+    assert bare.fit(X, y).distance_threshold_ < floored.fit(X, y).distance_threshold_
+    assert floored.distance_threshold_ == pytest.approx(0.05)
+    assert far(bare) > 0.01
+    assert far(floored) < 0.002
+
+
+def test_declared_widths_set_the_distance_units() -> None:
+    X = np.array([[0.0, 0.0], [0.0, 1.0], [100.0, 0.0], [100.0, 1.0]])
+    y = ["a", "a", "b", "b"]
+    spread = CBALearner("gmm", random_state=0).fit(X, y)
+    declared = CBALearner("gmm", feature_widths=[255.0, None], random_state=0).fit(X, y)
+    assert list(spread.distance_scale_) == [50.0, 0.5]
+    assert list(declared.distance_scale_) == [255.0, 0.5]
+    # 30 units of the first feature: 0.6 of its spread, 0.12 of its declared width
+    assert declared.decide([30.0, 0.0]).distance == pytest.approx(30 / 255)
+    assert spread.decide([30.0, 0.0]).distance == pytest.approx(0.6)
+
+
+@pytest.mark.parametrize("widths", [[0.0, 1.0], [-1.0, 1.0], ["wide", 1.0], "12", math.inf])
+def test_bad_feature_widths_name_the_parameter(widths) -> None:
+    with pytest.raises(ConfigError, match="feature_widths"):
+        CBALearner(feature_widths=widths).fit([[0.0, 0.0]], ["a"])
+
+
+def test_feature_widths_of_another_length_are_refused() -> None:
+    with pytest.raises(LearnerError, match="2 entries for 3 features"):
+        CBALearner(feature_widths=[1.0, 1.0]).fit([[0.0, 0.0, 0.0]], ["a"])
 
 
 @pytest.mark.parametrize("kind", CLASSIFIERS)
@@ -305,18 +363,21 @@ def test_a_state_shown_with_two_actions_alike_still_asks() -> None:
 
 
 @pytest.mark.parametrize("kind", CLASSIFIERS)
-def test_constant_features_are_safe_and_ignored_by_distance(kind: str) -> None:
+def test_a_first_value_of_a_feature_constant_so_far_is_far_from_data(kind: str) -> None:
+    """A feature constant in the data (an Empty flag never yet seen set) still counts in
+    the distance, in raw units: its first new value is novel, so the robot asks."""
     X, y = clusters(np.array([[0.0, 0], [10, 0]]), per=10, noise=1.0, seed=8)
     X = np.column_stack([X, np.full(len(X), 7.0)])  # a feature that never changes
     learner = CBALearner(kind, random_state=0).fit(X, y)
     assert learner.scale_[2] == 1.0
-    assert list(learner.distance_features_) == [0, 1]
+    assert learner.distance_scale_[2] == 1.0
     assert all(np.isfinite(v) for v in learner.confidence_thresholds_.values())
-    same = learner.decide([0.0, 0.0, 7.0])
-    moved = learner.decide([0.0, 0.0, 50.0])
-    assert same.distance == moved.distance
-    assert math.isfinite(moved.confidence)
+    same = learner.decide(X[0])
+    moved = learner.decide(X[0] + [0.0, 0.0, 5.0])
     assert same.autonomous
+    assert moved.reason is Reason.FAR_FROM_DATA
+    assert moved.distance == pytest.approx(5.0)
+    assert math.isfinite(moved.confidence)
 
 
 def test_all_features_constant_but_labels_differ() -> None:
@@ -369,6 +430,8 @@ def test_decide_before_fit_and_bad_states() -> None:
         ({"label_noise_share": 0.5}, "label_noise_share"),
         ({"label_noise_share": True}, "label_noise_share"),
         ({"label_noise_share": 1.5}, "label_noise_share"),
+        ({"min_distance_threshold": -0.1}, "min_distance_threshold"),
+        ({"min_distance_threshold": 1.0}, "min_distance_threshold"),
         ({"cv": 1}, "cv"),
         ({"cv": True}, "cv"),
         ({"random_state": "seed"}, "random_state"),
@@ -391,6 +454,8 @@ def test_get_params_set_params_round_trip() -> None:
     p = {
         "classifier": "gmm",
         "distance_multiplier": 2.5,
+        "min_distance_threshold": 0.05,
+        "feature_widths": (255.0, None),
         "default_confidence_threshold": 0.8,
         "max_confidence_threshold": 0.9,
         "label_noise_share": 0.9,
@@ -577,3 +642,15 @@ def test_neighbour_labels_are_the_nearest_stored_actions_within_the_distance_thr
     assert CBALearner("gmm").fit(np.zeros((0, 2)), []).neighbour_labels(np.zeros(2), 3) == []
     with pytest.raises(NotFittedError):
         CBALearner("gmm").neighbour_labels(np.zeros(2), 3)
+
+
+def test_a_robot_measures_its_distance_in_the_declared_ranges_of_its_state() -> None:
+    """Task 2 (comm): R, G, B in [0, 255], Empty, Empty_sent and the teammate's Empty in
+    [0, 1]; a feature without a declared range is measured by its spread."""
+    sc = load_scenario(BALLSORT + "task2-comm.toml")
+    cfg = RobotConfig(sc, "A", sc.network_config())
+    assert feature_widths(cfg) == (255.0, 255.0, 255.0, 1.0, 1.0, 1.0)
+    assert make_learner_factory(cfg)().feature_widths == feature_widths(cfg)
+    beacon = load_scenario(BEACON + "beacon3.toml")
+    first = RobotConfig(beacon, beacon.robot_ids[0], beacon.network_config())
+    assert set(feature_widths(first)) == {None}

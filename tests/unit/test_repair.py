@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import threading
 
 import numpy as np
 import pytest
@@ -230,3 +231,31 @@ def test_a_long_listing_comes_in_pages(tmp_path, monkeypatch):
         assert np.allclose([d.state[names[-1]] for d in listed], np.arange(n))
     finally:
         s.close()
+
+
+def test_a_store_file_appears_with_its_tables(tmp_path):
+    """A reader that finds the file (``demos list`` of a robot that is just starting)
+    finds its tables: the store is created beside its path and moved in."""
+    seen = []
+    stop = threading.Event()
+    paths = [tmp_path / f"robot-{i}.sqlite" for i in range(20)]
+
+    def read() -> None:
+        while not stop.is_set():
+            for path in paths:
+                if path.exists():
+                    with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as conn:
+                        tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master")}
+                    seen.append({"demos", "edits"} <= tables)
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    try:
+        (tmp_path / "robot-0.sqlite.new").write_text("a draft left by a crash")
+        for path in paths:
+            DemoStore(path, ("R", "G", "B")).close()
+    finally:
+        stop.set()
+        reader.join()
+    assert seen and all(seen)
+    assert not list(tmp_path.glob("*.new"))
