@@ -45,6 +45,60 @@ def rgb_dataset(n: int, seed: int) -> tuple[np.ndarray, list[str]]:
     return np.clip(X, 0, 255), y
 
 
+def beacon_dataset(n: int, seed: int) -> tuple[np.ndarray, list[str]]:
+    """Beacon-homing states (docs/method.md §10): distance (mm, 4000 out of view) and
+    angle (rad, 1.8 out of view) of three beacons, mybeacon, n1..n3; actions by the
+    teacher's rule, simplified: turn to, drive to and stop at the nearest beacon in view
+    that is not full (m = 2), search when none is."""
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(100, 3000, (n, 3))
+    a = rng.uniform(-1.2, 1.2, (n, 3))
+    hidden = rng.random((n, 3)) < 0.3
+    d[hidden], a[hidden] = 4000.0, 1.8
+    counts = rng.integers(0, 3, (n, 3)).astype(float)
+    mine = np.full(n, -1.0)
+    y = []
+    for i in range(n):
+        free = [b for b in range(3) if not hidden[i, b] and counts[i, b] < 2]
+        if not free:
+            y.append("Search")
+            continue
+        b = min(free, key=lambda k: d[i, k])
+        if d[i, b] < 300:
+            mine[i] = b + 1
+            y.append("Stop")
+        elif abs(a[i, b]) > 0.2:
+            y.append("Left" if a[i, b] > 0 else "Right")
+        else:
+            y.append("Forward")
+    return np.column_stack([d, a, mine, counts]), y
+
+
+FEATURE_SETS = {"ball sorting (3)": rgb_dataset, "beacon (10)": beacon_dataset}
+RELEARN_RATIO_TARGET = 2.0
+
+
+def relearn_vs_svc(sizes: list[int], repeats: int) -> list[dict[str, Any]]:
+    """A whole re-learn (``CBALearner("svm").fit``: classifier, calibration, thresholds)
+    beside ``SVC(probability=True).fit`` on the same standardised data, in one run."""
+    from sklearn.svm import SVC
+
+    rows = []
+    for name, make in FEATURE_SETS.items():
+        for n in sizes:
+            X, y = make(n, seed=n)
+            ours, _ = fit_time("svm", X, y, repeats)
+            Xs = (X - X.mean(axis=0)) / np.where(X.std(axis=0) > 0, X.std(axis=0), 1.0)
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                SVC(probability=True, random_state=0).fit(Xs, y)
+                times.append(time.perf_counter() - t0)
+            bare = float(np.median(times))
+            rows.append({"features": name, "n": n, "relearn_s": ours, "svc_probability_s": bare})
+    return rows
+
+
 def percentiles_us(samples_ns: list[int]) -> tuple[float, float]:
     a = np.asarray(samples_ns) / 1e3
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
@@ -251,6 +305,24 @@ def main() -> None:
         )
     console.print(table)
 
+    relearn_sizes = [100, 1000] if args.quick else [100, 1000, 5000, 20000]
+    relearn = relearn_vs_svc(relearn_sizes, repeats=1 if args.quick else 3)
+    rt = Table(
+        title="re-learn (CBALearner svm: fit, calibration, thresholds) vs SVC(probability=True).fit"
+    )
+    for col in ("features", "n", "re-learn s", "SVC(probability=True) s", "ratio"):
+        rt.add_column(col, justify="right")
+    for r in relearn:
+        ratio = r["relearn_s"] / r["svc_probability_s"]
+        rt.add_row(
+            r["features"],
+            str(r["n"]),
+            f"{r['relearn_s']:.3f}",
+            f"{r['svc_probability_s']:.3f}",
+            f"{ratio:.2f}x",
+        )
+    console.print(rt)
+
     load_before = os.getloadavg()[0]
     configs = [(300, "svm"), (1000, "svm"), (sizes[-1], "svm"), (sizes[-1], "gmm")]
     jitter_runs = [
@@ -293,7 +365,10 @@ def main() -> None:
     jitter_ok = all(j["relearning"]["p99_ms"] < JITTER_P99_TARGET_MS for j in default_runs)
     worst_decide = max(r["decide_p99_us"] for r in at_1000) / 1e3
     worst_jitter = max(j["relearning"]["p99_ms"] for j in default_runs)
+    worst_ratio = max(r["relearn_s"] / r["svc_probability_s"] for r in relearn)
+    relearn_ok = worst_ratio <= RELEARN_RATIO_TARGET
     verdicts = {
+        "relearn_within_2x_of_svc_probability": relearn_ok,
         "decide_p99_below_1ms_at_1000": decide_ok,
         "tick_jitter_p99_below_5ms_during_relearn": jitter_ok,
     }
@@ -304,6 +379,10 @@ def main() -> None:
     console.print(
         f"tick lateness p99 while re-learning (fits in a process): {worst_jitter:.3f} ms"
         f" (target < {JITTER_P99_TARGET_MS} ms) {'[green]PASS' if jitter_ok else '[red]FAIL'}"
+    )
+    console.print(
+        f"re-learn against SVC(probability=True), worst ratio: {worst_ratio:.2f}x"
+        f" (target <= {RELEARN_RATIO_TARGET}x) {'[green]PASS' if relearn_ok else '[red]FAIL'}"
     )
     elapsed = time.perf_counter() - started
     console.print(f"total {elapsed:.0f} s")
@@ -319,6 +398,7 @@ def main() -> None:
             "switchinterval_s": sys.getswitchinterval(),
         },
         "latency_fit_thresholds": rows,
+        "relearn_vs_svc_probability": relearn,
         "tick_jitter": jitter_runs,
         "load_average": {"before_jitter": load_before, "after_jitter": load_after},
         "verdicts": verdicts,

@@ -304,7 +304,7 @@ def cmd_acl(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from deploy.preflight import check_scenario
+    from deploy.preflight import check_scenario, undeclared_ranges
 
     sc = scenario_from_args(args)
     check_scenario(sc)
@@ -312,7 +312,19 @@ def cmd_check(args: argparse.Namespace) -> int:
         f"{args.scenario}: scenario {sc.name!r} OK — robots {', '.join(sc.robot_ids)}, "
         f"world {sc.world.kind}, teacher {sc.teacher.kind} ({sc.teacher.selection})"
     )
+    for features, robots in undeclared_ranges(sc).items():
+        print(
+            f"note: no declared range for {', '.join(features)} (robots {_listed(robots)}):"
+            " the distance gate measures them by their spread so far; declare"
+            " features.ranges (docs/scenarios.md)"
+        )
     return 0
+
+
+def _listed(ids: list[str], most: int = 4) -> str:
+    """``A, B`` or ``r01, r02, r03, r04 and 26 more``."""
+    shown = ", ".join(ids[:most])
+    return shown if len(ids) <= most else f"{shown} and {len(ids) - most} more"
 
 
 def cmd_demos(args: argparse.Namespace) -> int:

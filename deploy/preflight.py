@@ -15,7 +15,7 @@ from robot_agent.node import check_learner
 from teacher_hub.selection import get_selection
 from world_sim.world import create_world, drawing_class
 
-__all__ = ["check_scenario"]
+__all__ = ["check_scenario", "undeclared_ranges"]
 
 
 def check_scenario(sc: Scenario) -> None:
@@ -29,3 +29,18 @@ def check_scenario(sc: Scenario) -> None:
     get_selection(sc.teacher.selection)
     for i, robot in enumerate(sc.robots):
         check_learner(robot, f"robots[{i}].learner")
+
+
+def undeclared_ranges(sc: Scenario) -> dict[tuple[str, ...], list[str]]:
+    """Observed features without a declared range, mapped to the robots that have them.
+
+    They launch all the same, but their readings are bounded only by ±10^6 and the
+    learner's distance gate measures them by their spread in the data so far, not by what
+    the sensor can read (docs/learner.md).
+    """
+    missing: dict[tuple[str, ...], list[str]] = {}
+    for robot in sc.robots:
+        bare = tuple(f for f in robot.features.o if robot.features.range_of(f) is None)
+        if bare:
+            missing.setdefault(bare, []).append(robot.id)
+    return missing

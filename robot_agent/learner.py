@@ -21,7 +21,6 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 from scipy.special import expit, logsumexp
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
-from sklearn.calibration import CalibratedClassifierCV
 from sklearn.model_selection import StratifiedKFold
 from sklearn.svm import SVC
 from sklearn.utils import check_random_state
@@ -36,6 +35,7 @@ __all__ = [
     "Reason",
     "boundary_thresholds",
     "build_distance_index",
+    "platt_sigmoid",
 ]
 
 Proba = Callable[[NDArray[np.float64]], NDArray[np.float64]]
@@ -69,15 +69,65 @@ class Decision:
         return self.reason is Reason.CONFIDENT
 
 
+def _platt_loss(f: NDArray[np.float64], t: NDArray[np.float64], a: float, b: float) -> float:
+    z = a * f + b  # cross-entropy of targets t against 1 / (1 + exp(z)), overflow-free
+    return float(np.sum(np.where(z >= 0, t * z, (t - 1) * z) + np.log1p(np.exp(-np.abs(z)))))
+
+
+def platt_sigmoid(
+    f: NDArray[np.float64], positive: NDArray[np.bool_], max_iter: int = 100
+) -> tuple[float, float]:
+    """Platt's sigmoid P(positive | f) = 1 / (1 + exp(a f + b)) for decision values f.
+
+    Newton's method with a backtracking line search on Platt's prior-corrected targets,
+    (n+ + 1)/(n+ + 2) and 1/(n- + 2) (Lin, Lin and Weng, 2007; libsvm's own fit): a few
+    O(n) steps, where scikit-learn's L-BFGS fit of the same loss took most of a re-learn.
+
+    Returns
+    -------
+    a, b : float
+        Slope and offset, in scikit-learn's convention (``expit(-(a * f + b))``).
+    """
+    n_pos = int(positive.sum())
+    n_neg = len(f) - n_pos
+    t = np.where(positive, (n_pos + 1.0) / (n_pos + 2.0), 1.0 / (n_neg + 2.0))
+    a, b = 0.0, math.log((n_neg + 1.0) / (n_pos + 1.0))
+    loss = _platt_loss(f, t, a, b)
+    for _ in range(max_iter):
+        p = expit(-(a * f + b))
+        w = p * (1.0 - p)
+        h11, h22, h21 = 1e-12 + (f * f * w).sum(), 1e-12 + w.sum(), (f * w).sum()
+        g1, g2 = (f * (t - p)).sum(), (t - p).sum()
+        if abs(g1) < 1e-5 and abs(g2) < 1e-5:
+            break
+        det = h11 * h22 - h21 * h21
+        da, db = -(h22 * g1 - h21 * g2) / det, -(-h21 * g1 + h11 * g2) / det
+        slope = g1 * da + g2 * db
+        step = 1.0
+        while step >= 1e-10:
+            trial = _platt_loss(f, t, a + step * da, b + step * db)
+            if trial < loss + 1e-4 * step * slope:
+                a, b, loss = a + step * da, b + step * db, trial
+                break
+            step /= 2.0
+        else:
+            break  # no step decreases the loss: at the optimum to rounding
+    return a, b
+
+
 class CalibratedSVC(ClassifierMixin, BaseEstimator):
     """RBF SVC with Platt-calibrated probabilities, without the deprecated
-    ``SVC(probability=True)``.
+    ``SVC(probability=True)``; what ``CalibratedClassifierCV(SVC(), ensemble=False)``
+    computes, with its cross-validation kept.
 
-    Normally ``CalibratedClassifierCV(SVC(), ensemble=False)``: the sigmoid is fitted on
-    out-of-fold decision values (stratified, ``min(cv, smallest class)`` folds) and the
-    SVC on all data. While some action has a single example no stratified split exists,
-    so the fallback calibrates in-sample (``FrozenEstimator``); Platt's prior-corrected
-    targets, (n+1)/(n+2), keep such tiny classes' probabilities modest, so the robot asks.
+    The per-class sigmoids are fitted on out-of-fold decision values (stratified,
+    ``min(cv, smallest class)`` folds) and the SVC on all data: ``cv`` + 1 SVC fits, as
+    ``SVC(probability=True)`` makes. The same out-of-fold decision values, calibrated, are
+    ``oof_proba_`` when there were ``cv`` folds: the learner's thresholds then need no
+    cross-validation of their own (which cost ``cv`` more calibrated fits, six times the
+    work). While some action has a single example no stratified split exists, so the
+    sigmoids are fitted in-sample; Platt's prior-corrected targets, (n+1)/(n+2), keep such
+    tiny classes' probabilities modest, so the robot asks.
     """
 
     def __init__(
@@ -96,28 +146,50 @@ class CalibratedSVC(ClassifierMixin, BaseEstimator):
         """Fit the SVC and its calibration (needs at least two classes)."""
         X = np.asarray(X, dtype=np.float64)
         y = np.asarray(y)
-        _, counts = np.unique(y, return_counts=True)
-        svc = SVC(C=self.C, gamma=self.gamma)
+        self.classes_, y_idx, counts = np.unique(y, return_inverse=True, return_counts=True)
         smallest = int(counts.min())
+        # fitted on class indices: the same model as on the labels, without the cost of
+        # validating string targets in every fit
+        self.svc_ = SVC(C=self.C, gamma=self.gamma).fit(X, y_idx)
+        width = len(self.classes_) if len(self.classes_) > 2 else 1
         if smallest >= 2:
+            n_splits = min(self.cv, smallest)
             splitter = StratifiedKFold(
-                n_splits=min(self.cv, smallest), shuffle=True, random_state=self.random_state
+                n_splits=n_splits, shuffle=True, random_state=self.random_state
             )
-            model = CalibratedClassifierCV(svc, method="sigmoid", ensemble=False, cv=splitter)
+            # cross_val_predict's folds, without its per-fold overhead (most of a small
+            # fit); every class is in every training part (folds <= smallest class)
+            decision = np.empty((len(y), width))
+            for train, test in splitter.split(X, y_idx):
+                fold = SVC(C=self.C, gamma=self.gamma).fit(X[train], y_idx[train])
+                decision[test] = fold.decision_function(X[test]).reshape(len(test), width)
         else:
-            from sklearn.frozen import FrozenEstimator  # rare: imported only when needed
-
-            everything = np.arange(len(y))
-            model = CalibratedClassifierCV(
-                FrozenEstimator(svc.fit(X, y)), method="sigmoid", cv=[(everything, everything)]
-            )
-        self.model_ = model.fit(X, y)
-        self.classes_ = self.model_.classes_
+            n_splits = 0
+            decision = self.svc_.decision_function(X)
+        decision = decision.reshape(len(y), -1)  # binary: one column, the second class's
+        columns = range(len(self.classes_)) if decision.shape[1] > 1 else [1]
+        sigmoids = [platt_sigmoid(decision[:, i], y_idx == k) for i, k in enumerate(columns)]
+        self.slope_ = np.array([a for a, _ in sigmoids])
+        self.offset_ = np.array([b for _, b in sigmoids])
+        self.oof_proba_ = self._calibrated(decision) if n_splits == self.cv else None
         return self
+
+    def _calibrated(self, decision: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Class probabilities from decision values (columns: classes, or the second
+        class's alone when binary), normalised as CalibratedClassifierCV does."""
+        p = expit(-(self.slope_ * decision + self.offset_))
+        if p.shape[1] == 1:
+            return np.column_stack([1.0 - p[:, 0], p[:, 0]])
+        total = p.sum(axis=1, keepdims=True)
+        uniform = np.full_like(p, 1.0 / p.shape[1])
+        p = np.divide(p, total, out=uniform, where=total != 0)
+        p[(p > 1.0) & (p <= 1.0 + 1e-5)] = 1.0
+        return p
 
     def predict_proba(self, X: ArrayLike) -> NDArray[np.float64]:
         """Calibrated class probabilities, columns in ``classes_`` order."""
-        return self.model_.predict_proba(X)
+        decision = self.svc_.decision_function(np.asarray(X, dtype=np.float64))
+        return self._calibrated(decision.reshape(len(decision), -1))
 
 
 class GaussianMixtureClassifier(ClassifierMixin, BaseEstimator):
@@ -215,13 +287,10 @@ def _svm_fast_proba(clf: CalibratedSVC) -> Proba:
     Re-derives libsvm's one-vs-one RBF decision values, sklearn's OvO→OvR transform and
     the per-class sigmoids; equal to ``predict_proba`` up to float rounding (tested).
     """
-    pair = clf.model_.calibrated_classifiers_[0]
-    svc = pair.estimator
-    svc = getattr(svc, "estimator", svc)  # the SVC inside a FrozenEstimator (an SVC has none)
+    svc = clf.svc_
     sv = np.ascontiguousarray(svc.support_vectors_)
     gamma = float(svc._gamma)
-    slope = np.array([cal.a_ for cal in pair.calibrators])
-    offset = np.array([cal.b_ for cal in pair.calibrators])
+    slope, offset = clf.slope_, clf.offset_
     n_classes = len(svc.classes_)
     if n_classes == 2:
         w = svc.dual_coef_[0].copy()
@@ -340,21 +409,25 @@ def contradicted_labels(
     neighbourhood, where its few like it still count. ``radius`` 0 counts exact repeats
     only.
     """
-    out = np.zeros(len(y_idx), dtype=bool)
-    if len(y_idx) <= min_neighbours:
-        return out
-    tree = cKDTree(points)
-    repeats = tree.query_ball_point(points, r=1e-12)
-    around = tree.query_ball_point(points, r=max(radius, 1e-12))
-    for i, (same, near) in enumerate(zip(repeats, around, strict=True)):
-        near = same if len(same) > min_neighbours else near  # both include the point
-        if len(near) <= min_neighbours:
-            continue
-        labels = y_idx[[j for j in near if j != i]]
-        counts = np.bincount(labels)
-        top = int(counts.argmax())
-        out[i] = top != y_idx[i] and counts[top] >= share * len(labels)
-    return out
+    n = len(y_idx)
+    if n <= min_neighbours:
+        return np.zeros(n, dtype=bool)
+    trees = [cKDTree(points[y_idx == c]) for c in range(int(y_idx.max()) + 1)]
+
+    def by_action(r: float) -> NDArray[np.intp]:
+        """Per point, how many *other* demonstrations of each action lie within r."""
+        counts = np.column_stack(
+            [t.query_ball_point(points, r=r, return_length=True) for t in trees]
+        )
+        counts[np.arange(n), y_idx] -= 1
+        return counts
+
+    repeats = by_action(1e-12)
+    around = by_action(max(radius, 1e-12))
+    judged = np.where((repeats.sum(axis=1) >= min_neighbours)[:, None], repeats, around)
+    total = judged.sum(axis=1)
+    top = judged.argmax(axis=1)  # the first of tied actions, as bincount's argmax
+    return (total >= min_neighbours) & (top != y_idx) & (judged[np.arange(n), top] >= share * total)
 
 
 def boundary_thresholds(
@@ -721,10 +794,14 @@ class CBALearner(BaseEstimator):
         if len(classes) >= 2:
             rng = check_random_state(self.random_state)
             try:
-                self.oof_proba_ = _out_of_fold_proba(
-                    estimator, Xs, y_idx, classes, min(self.cv, n), rng
-                )
                 self.classifier_ = clone(estimator).fit(Xs, classes[y_idx])
+                # a classifier that cross-validated itself with our folds' count says so
+                shared = getattr(self.classifier_, "oof_proba_", None)
+                self.oof_proba_ = (
+                    np.array(shared)
+                    if shared is not None and min(self.cv, n) == self.cv
+                    else _out_of_fold_proba(estimator, Xs, y_idx, classes, min(self.cv, n), rng)
+                )
             except Exception as exc:  # a user-supplied classifier may fail in any way
                 raise LearnerError(f"classifier failed to fit: {exc}") from exc
             self.confidence_thresholds_, self.boundary_errors_ = boundary_thresholds(

@@ -18,12 +18,14 @@ from sklearn.neighbors import KNeighborsClassifier
 from protocol.errors import ConfigError, LearnerError, NotFittedError
 from protocol.scenario import load_scenario
 from robot_agent.learner import (
+    CalibratedSVC,
     CBALearner,
     Decision,
     Reason,
     boundary_thresholds,
     build_distance_index,
     contradicted_labels,
+    platt_sigmoid,
 )
 from robot_agent.node import RobotConfig, feature_widths, make_learner_factory
 from tests.fixtures.paths import BALLSORT, BEACON
@@ -654,3 +656,55 @@ def test_a_robot_measures_its_distance_in_the_declared_ranges_of_its_state() -> 
     beacon = load_scenario(BEACON + "beacon3.toml")
     first = RobotConfig(beacon, beacon.robot_ids[0], beacon.network_config())
     assert set(feature_widths(first)) == {None}
+
+
+@SLOW
+@given(n_classes=st.integers(2, 4), seed=st.integers(0, 2**16), per=st.sampled_from([3, 12]))
+def test_calibrated_svc_predicts_as_sklearns_calibrated_classifier(
+    n_classes: int, seed: int, per: int
+) -> None:
+    """The SVC and Platt sigmoids of ``CalibratedClassifierCV(SVC(), ensemble=False)``
+    with the same folds, to the Platt fit's tolerance."""
+    from sklearn.calibration import CalibratedClassifierCV
+    from sklearn.model_selection import StratifiedKFold
+    from sklearn.svm import SVC
+
+    rng = np.random.default_rng(seed)
+    X, y = clusters(rng.uniform(-3, 3, (n_classes, 3)), per=per, noise=1.0, seed=seed)
+    ours = CalibratedSVC(cv=5, random_state=seed).fit(X, y)
+    folds = StratifiedKFold(min(5, per), shuffle=True, random_state=seed)
+    theirs = CalibratedClassifierCV(SVC(), ensemble=False, cv=folds).fit(X, y)
+    queries = np.vstack([X, rng.normal(0, 4, (20, 3))])
+    np.testing.assert_allclose(
+        ours.predict_proba(queries), theirs.predict_proba(queries), atol=1e-5
+    )
+    assert list(ours.classes_) == list(theirs.classes_)
+
+
+def test_calibrated_svc_shares_its_out_of_fold_probabilities_with_the_thresholds() -> None:
+    """With ``cv`` folds possible the learner's thresholds use the calibration's own
+    out-of-fold probabilities: one cross-validation, ``cv`` + 1 SVC fits per re-learn."""
+    X, y = clusters(np.array([[0.0, 0], [3, 0], [0, 3]]), per=10, noise=1.0, seed=12)
+    learner = CBALearner(random_state=0).fit(X, y)
+    assert learner.oof_proba_ is not None
+    np.testing.assert_array_equal(learner.oof_proba_, learner.classifier_.oof_proba_)
+    np.testing.assert_allclose(learner.oof_proba_.sum(axis=1), 1.0)
+    few = CBALearner(random_state=0).fit(
+        X[[0, 1, 10, 11, 20, 21]], [y[i] for i in (0, 1, 10, 11, 20, 21)]
+    )
+    assert few.classifier_.oof_proba_ is None  # two folds only: the learner's own five
+    assert few.oof_proba_.shape == (6, 3)
+
+
+@pytest.mark.parametrize("n", [2, 10, 1000])
+def test_platt_sigmoid_minimises_the_same_loss_as_sklearn(n: int) -> None:
+    from sklearn.calibration import _sigmoid_calibration
+
+    rng = np.random.default_rng(n)
+    f = rng.normal(0, 3, n)
+    positive = f + rng.normal(0, 2, n) > 0
+    positive[0], positive[-1] = True, False  # both classes
+    a, b = platt_sigmoid(f, positive)
+    ref_a, ref_b = _sigmoid_calibration(f, positive.astype(float))
+    assert a == pytest.approx(ref_a, abs=1e-4)
+    assert b == pytest.approx(ref_b, abs=1e-4)

@@ -81,6 +81,24 @@ def test_check_accepts_every_shipped_scenario(capsys):
         assert "OK" in capsys.readouterr().out
 
 
+def test_check_notes_observed_features_without_a_declared_range(tmp_path, capsys):
+    def drop_ranges(data):
+        for robot in data["robots"]:
+            robot["features"].pop("ranges")
+        data["robots"][1]["features"]["ranges"] = {"R": [0, 255]}
+
+    assert main(["check", str(TASK1)]) == 0
+    assert "note:" not in capsys.readouterr().out
+    assert main(["check", str(_variant(tmp_path, drop_ranges))]) == 0
+    notes = [line for line in capsys.readouterr().out.splitlines() if line.startswith("note:")]
+    assert notes == [
+        "note: no declared range for R, G, B (robots A): the distance gate measures them by"
+        " their spread so far; declare features.ranges (docs/scenarios.md)",
+        "note: no declared range for G, B (robots B): the distance gate measures them by"
+        " their spread so far; declare features.ranges (docs/scenarios.md)",
+    ]
+
+
 def test_up_refuses_a_bad_scenario_before_starting_anything(tmp_path):
     path = _variant(tmp_path, _set("world", "params", "balls_per_staton", 5))
     data = tmp_path / "run"
