@@ -117,17 +117,14 @@ def platt_sigmoid(
 
 class CalibratedSVC(ClassifierMixin, BaseEstimator):
     """RBF SVC with Platt-calibrated probabilities, without the deprecated
-    ``SVC(probability=True)``; what ``CalibratedClassifierCV(SVC(), ensemble=False)``
-    computes, with its cross-validation kept.
+    ``SVC(probability=True)``: what ``CalibratedClassifierCV(SVC(), ensemble=False)``
+    computes, without its per-fold overhead.
 
     The per-class sigmoids are fitted on out-of-fold decision values (stratified,
-    ``min(cv, smallest class)`` folds) and the SVC on all data: ``cv`` + 1 SVC fits, as
-    ``SVC(probability=True)`` makes. The same out-of-fold decision values, calibrated, are
-    ``oof_proba_`` when there were ``cv`` folds: the learner's thresholds then need no
-    cross-validation of their own (which cost ``cv`` more calibrated fits, six times the
-    work). While some action has a single example no stratified split exists, so the
-    sigmoids are fitted in-sample; Platt's prior-corrected targets, (n+1)/(n+2), keep such
-    tiny classes' probabilities modest, so the robot asks.
+    ``min(cv, smallest class)`` folds) and the SVC on all data: ``cv`` + 1 SVC fits.
+    While some action has a single example no stratified split exists, so the sigmoids
+    are fitted in-sample; Platt's prior-corrected targets, (n+1)/(n+2), keep such tiny
+    classes' probabilities modest, so the robot asks.
     """
 
     def __init__(
@@ -153,9 +150,8 @@ class CalibratedSVC(ClassifierMixin, BaseEstimator):
         self.svc_ = SVC(C=self.C, gamma=self.gamma).fit(X, y_idx)
         width = len(self.classes_) if len(self.classes_) > 2 else 1
         if smallest >= 2:
-            n_splits = min(self.cv, smallest)
             splitter = StratifiedKFold(
-                n_splits=n_splits, shuffle=True, random_state=self.random_state
+                n_splits=min(self.cv, smallest), shuffle=True, random_state=self.random_state
             )
             # cross_val_predict's folds, without its per-fold overhead (most of a small
             # fit); every class is in every training part (folds <= smallest class)
@@ -164,14 +160,12 @@ class CalibratedSVC(ClassifierMixin, BaseEstimator):
                 fold = SVC(C=self.C, gamma=self.gamma).fit(X[train], y_idx[train])
                 decision[test] = fold.decision_function(X[test]).reshape(len(test), width)
         else:
-            n_splits = 0
             decision = self.svc_.decision_function(X)
         decision = decision.reshape(len(y), -1)  # binary: one column, the second class's
         columns = range(len(self.classes_)) if decision.shape[1] > 1 else [1]
         sigmoids = [platt_sigmoid(decision[:, i], y_idx == k) for i, k in enumerate(columns)]
         self.slope_ = np.array([a for a, _ in sigmoids])
         self.offset_ = np.array([b for _, b in sigmoids])
-        self.oof_proba_ = self._calibrated(decision) if n_splits == self.cv else None
         return self
 
     def _calibrated(self, decision: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -794,14 +788,10 @@ class CBALearner(BaseEstimator):
         if len(classes) >= 2:
             rng = check_random_state(self.random_state)
             try:
-                self.classifier_ = clone(estimator).fit(Xs, classes[y_idx])
-                # a classifier that cross-validated itself with our folds' count says so
-                shared = getattr(self.classifier_, "oof_proba_", None)
-                self.oof_proba_ = (
-                    np.array(shared)
-                    if shared is not None and min(self.cv, n) == self.cv
-                    else _out_of_fold_proba(estimator, Xs, y_idx, classes, min(self.cv, n), rng)
+                self.oof_proba_ = _out_of_fold_proba(
+                    estimator, Xs, y_idx, classes, min(self.cv, n), rng
                 )
+                self.classifier_ = clone(estimator).fit(Xs, classes[y_idx])
             except Exception as exc:  # a user-supplied classifier may fail in any way
                 raise LearnerError(f"classifier failed to fit: {exc}") from exc
             self.confidence_thresholds_, self.boundary_errors_ = boundary_thresholds(

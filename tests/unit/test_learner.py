@@ -681,21 +681,6 @@ def test_calibrated_svc_predicts_as_sklearns_calibrated_classifier(
     assert list(ours.classes_) == list(theirs.classes_)
 
 
-def test_calibrated_svc_shares_its_out_of_fold_probabilities_with_the_thresholds() -> None:
-    """With ``cv`` folds possible the learner's thresholds use the calibration's own
-    out-of-fold probabilities: one cross-validation, ``cv`` + 1 SVC fits per re-learn."""
-    X, y = clusters(np.array([[0.0, 0], [3, 0], [0, 3]]), per=10, noise=1.0, seed=12)
-    learner = CBALearner(random_state=0).fit(X, y)
-    assert learner.oof_proba_ is not None
-    np.testing.assert_array_equal(learner.oof_proba_, learner.classifier_.oof_proba_)
-    np.testing.assert_allclose(learner.oof_proba_.sum(axis=1), 1.0)
-    few = CBALearner(random_state=0).fit(
-        X[[0, 1, 10, 11, 20, 21]], [y[i] for i in (0, 1, 10, 11, 20, 21)]
-    )
-    assert few.classifier_.oof_proba_ is None  # two folds only: the learner's own five
-    assert few.oof_proba_.shape == (6, 3)
-
-
 @pytest.mark.parametrize("n", [2, 10, 1000])
 def test_platt_sigmoid_minimises_the_same_loss_as_sklearn(n: int) -> None:
     from sklearn.calibration import _sigmoid_calibration
