@@ -45,7 +45,8 @@ log = logging.getLogger(__name__)
 PUMP_PERIOD = 0.02  # wall seconds between hub loop steps
 RENDER_PERIOD = 0.1  # wall seconds between redraws
 MAX_ACTION_KEYS = 9
-RECENT_KEPT = 10  # autonomous actions per robot a correction can go back to
+RECENT_KEPT = 100  # autonomous actions per robot a correction can go back to (a robot
+# keeps 512): about a minute of Task 1, time for a person to notice and step back
 
 MODE_NAMES = {
     "starting": "starting",

@@ -27,7 +27,7 @@ from protocol.scenario import Scenario, load_scenario
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
 from teacher_hub.node import HubConfig, HubConflictError, HubRuntime
-from teacher_hub.tui import HelpScreen, TeacherApp
+from teacher_hub.tui import RECENT_KEPT, HelpScreen, TeacherApp
 from teacher_hub.views import Phase
 from tests.fixtures.processes import REPO, Processes, free_port, wait_until
 from tests.fixtures.tmux import Tmux, read_task1_request
@@ -388,8 +388,9 @@ def test_bad_keys_pause_and_correcting_a_wrong_action(
             await select(pilot, app, "A")
             await pilot.press("c")
             assert app.correcting is not None and app.correcting[0] == "A"
-            for _ in range(10):
-                if app.correcting[1].decision_id == wrong.decision_id:
+            # the robot goes on acting while the teacher steps back to the wrong action
+            for _ in range(RECENT_KEPT):
+                if app.correcting[1].decision_id <= wrong.decision_id:
                     break
                 await pilot.press("left")
             assert app.correcting[1].decision_id == wrong.decision_id, app.correcting
