@@ -172,6 +172,7 @@ def test_collaboration_tasks_learn_over_real_processes(
         assert r["messages_sent"].get(kind, 0) > 0, f"{rid} sent no {kind} message"
 
 
+@pytest.mark.slow
 def test_a_ring_of_three_stations_with_four_colours_learns(tmp_path, session_name, processes):
     """Ball sorting generalised: three robots on a ring, four colours, each robot's rule
     set in the shipped scenario; all three learn and sort fresh balls right."""

@@ -51,6 +51,7 @@ def test_messaging_bench_quick(tmp_path: Path):
     assert isinstance(report["pass"], bool)
 
 
+@pytest.mark.slow
 def test_hub_bench_quick(tmp_path: Path):
     report = run_bench("hub_bench.py", tmp_path / "hub.json")
     assert report["quick"] is True
@@ -71,6 +72,7 @@ def test_hub_bench_quick(tmp_path: Path):
             assert positive(comp[key]), (comp["think_ms"], key)
 
 
+@pytest.mark.slow
 def test_scale_bench_quick(tmp_path: Path):
     """Two robot processes and two bare ones in beacon homing for a few seconds."""
     report = run_bench("scale_bench.py", tmp_path / "scale.json")
@@ -94,6 +96,7 @@ def test_scale_bench_quick(tmp_path: Path):
     assert isinstance(report["verdict"]["pass"], bool)
 
 
+@pytest.mark.slow
 def test_decision_bench_quick(tmp_path: Path):
     """The decision cycle in process (30 and 100 demonstrations) and over zenoh (100)."""
     report = run_bench("decision_bench.py", tmp_path / "decision.json")

@@ -366,7 +366,7 @@ def test_killed_world_pauses_the_robots_and_resumes_its_clock(tmp_path, session_
 # -- 5. the router restarting ---------------------------------------------------------------
 
 
-@pytest.mark.parametrize("mode", ["client", "peer"])
+@pytest.mark.parametrize("mode", ["client", pytest.param("peer", marks=pytest.mark.slow)])
 def test_router_restart_every_process_reconnects(tmp_path, session_name, processes, mode):
     """SIGKILL the router mid-learning; the launcher starts it again on the same port.
     Clients (every message through the router) pause and reconnect; peers (who also

@@ -370,6 +370,7 @@ def _read(path: Path) -> str:
     return path.read_text(errors="replace") if path.exists() else ""
 
 
+@pytest.mark.slow
 def test_fuzz_every_key_while_a_session_learns(tmp_path, session_name, processes):
     port = free_port()
     data = tmp_path / "run"

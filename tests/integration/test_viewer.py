@@ -305,6 +305,7 @@ def _verify(rrd: Path) -> None:
 
 
 @pytest.mark.integration
+@pytest.mark.slow
 def test_view_attaches_to_a_running_session_and_records_it(tmp_path, session_name, processes):
     """`flexmlfd up` runs a session; `flexmlfd view`, started once the world runs, saves
     an .rrd with the world, every robot's mind, the demonstrations and traffic counts
