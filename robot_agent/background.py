@@ -10,30 +10,54 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from types import TracebackType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 from threadpoolctl import ThreadpoolController
 
 from protocol.errors import LearnerError
-from robot_agent.learner import CBALearner
+from robot_agent.policy import Policy
 
-__all__ = ["FIT_MODES", "BackgroundLearner"]
+if TYPE_CHECKING:
+    from robot_agent.learner import CBALearner
+
+__all__ = ["FIT_MODES", "BackgroundLearner", "LearnerFactory"]
 
 FIT_MODES = ("thread", "process")
 
 
+@dataclass(frozen=True)
+class LearnerFactory:
+    """A fresh, unfitted CBALearner with these keyword arguments, on each call.
+
+    Picklable, and it imports the learner (and so scikit-learn) only when called: a
+    robot that fits in a worker process sends this there and never imports scikit-learn
+    itself, about 60 MB of resident memory per robot.
+    """
+
+    params: tuple[tuple[str, Any], ...]
+
+    def __call__(self) -> CBALearner:
+        from robot_agent.learner import CBALearner  # paid for by the fitting process only
+
+        return CBALearner(**dict(self.params))
+
+
 def _fit_in_worker(
     make_learner: Callable[[], CBALearner], X: np.ndarray, y: list[str], native_threads: int | None
-) -> CBALearner:
-    """Runs in the fit process: fit and send the learner back (it pickles)."""
+) -> Policy:
+    """Runs in the fit process: fit and send back only the policy (numpy arrays)."""
     with ThreadpoolController().limit(limits=native_threads):
-        return make_learner().fit(X, y)
+        return make_learner().fit(X, y).policy_
 
 
 def _ready() -> bool:
     """Imports the learner's dependencies in the fresh worker before the first fit."""
+    import robot_agent.learner  # noqa: F401  (the import is the point)
+
     return True
 
 
@@ -50,7 +74,7 @@ def _exit_with_parent(parent: int) -> None:
 
 
 class BackgroundLearner:
-    """Re-learns in a worker thread and swaps the new model in atomically.
+    """Re-learns in a worker thread and swaps the new policy in atomically.
 
     Every :meth:`submit` gets the next generation number. The worker fits a fresh
     learner from ``make_learner`` on a snapshot of the data and, when done, replaces
@@ -94,7 +118,7 @@ class BackgroundLearner:
         # Built once: discovering the native libraries costs ~1-6 ms of GIL-holding work.
         self._pools = ThreadpoolController()
         self._cond = threading.Condition()
-        self._state: tuple[int, CBALearner | None] = (0, None)
+        self._state: tuple[int, Policy | None] = (0, None)
         self._pending: tuple[int, np.ndarray, list[str]] | None = None
         self._issued = 0  # last generation number handed out
         self._processed = 0  # newest generation whose fit has finished, well or badly
@@ -104,8 +128,9 @@ class BackgroundLearner:
         self._thread.start()
 
     @property
-    def current(self) -> CBALearner | None:
-        """The latest fitted model; a plain read, never blocked by a fit."""
+    def current(self) -> Policy | None:
+        """The latest fitted policy (``CBALearner.policy_``); a plain read, never blocked
+        by a fit."""
         return self._state[1]
 
     @property
@@ -113,7 +138,7 @@ class BackgroundLearner:
         """Generation of :attr:`current` (0 before the first fit)."""
         return self._state[0]
 
-    def snapshot(self) -> tuple[int, CBALearner | None]:
+    def snapshot(self) -> tuple[int, Policy | None]:
         """``(generation, model)`` read together, consistent with each other."""
         return self._state
 
@@ -134,7 +159,8 @@ class BackgroundLearner:
             return self._issued
 
     def fit_now(self, X: ArrayLike, y: Sequence[str]) -> int:
-        """Fit synchronously in the caller's thread (start-up: restore a policy at once).
+        """Fit and wait for it (start-up: restore a policy at once), in the fit process
+        when fits run there.
 
         The result becomes current under a new generation number; an older background
         fit finishing later does not replace it. Errors propagate to the caller.
@@ -143,8 +169,8 @@ class BackgroundLearner:
         with self._cond:
             self._issued += 1
             generation = self._issued
-        learner = self._make_learner().fit(X, labels)
-        self._install(generation, learner, None)
+        policy = self._fit(X, labels)  # in the worker process too: this one stays lean
+        self._install(generation, policy, None)
         return generation
 
     def clear(self) -> None:
@@ -158,7 +184,7 @@ class BackgroundLearner:
             self._cond.notify_all()
 
     def _install(
-        self, generation: int, learner: CBALearner | None, error: BaseException | None
+        self, generation: int, learner: Policy | None, error: BaseException | None
     ) -> None:
         with self._cond:
             if learner is not None and generation > self._state[0]:
@@ -200,10 +226,10 @@ class BackgroundLearner:
         if self._worker_ready is not None:
             self._worker_ready.result(timeout=timeout)
 
-    def _fit(self, X: np.ndarray, labels: list[str]) -> CBALearner:
+    def _fit(self, X: np.ndarray, labels: list[str]) -> Policy:
         if self._executor is None:
             with self._pools.limit(limits=self._native_threads):
-                return self._make_learner().fit(X, labels)
+                return self._make_learner().fit(X, labels).policy_
         future = self._executor.submit(
             _fit_in_worker, self._make_learner, X, labels, self._native_threads
         )

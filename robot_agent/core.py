@@ -45,7 +45,7 @@ from protocol.messages import (
 from protocol.scenario import LearningSpec, RobotSpec, StopSpec
 from protocol.transport import Closeable, Transport
 from robot_agent.background import BackgroundLearner
-from robot_agent.learner import Decision, Reason
+from robot_agent.policy import Decision, Reason
 from robot_agent.pooling import GroupPool
 from robot_agent.progress import LearningProgress, StartGate
 from robot_agent.requests import HOVER_AFTER, OpenRequest, RequestLifecycle, is_hovering
@@ -494,7 +494,7 @@ class RobotAgent:
         )
         self.last_decision = decision
         self.decision_state = state
-        self.decision_policy_size = model.n_samples_ if model is not None else 0
+        self.decision_policy_size = model.n_samples if model is not None else 0
         communicated = False
         if not decision.autonomous:
             self._confident_since = None

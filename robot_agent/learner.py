@@ -9,9 +9,7 @@ Execution). The contract follows scikit-learn: hyperparameters are stored untouc
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from enum import StrEnum
+from collections.abc import Sequence
 from functools import partial
 from numbers import Integral, Real
 from typing import Any
@@ -26,47 +24,28 @@ from sklearn.svm import SVC
 from sklearn.utils import check_random_state
 
 from protocol.errors import ConfigError, LearnerError, NotFittedError
+from robot_agent.policy import (
+    Decision,
+    Policy,
+    Proba,
+    Reason,
+    _gmm_posterior,
+    _reordered_proba,
+    _svm_binary,
+    _svm_multiclass,
+)
 
 __all__ = [
     "CBALearner",
     "CalibratedSVC",
     "Decision",
     "GaussianMixtureClassifier",
+    "Policy",
     "Reason",
     "boundary_thresholds",
     "build_distance_index",
     "platt_sigmoid",
 ]
-
-Proba = Callable[[NDArray[np.float64]], NDArray[np.float64]]
-
-
-class Reason(StrEnum):
-    """Why a decision is, or is not, autonomous (shown to the teacher)."""
-
-    CONFIDENT = "confident"
-    LOW_CONFIDENCE = "low_confidence"
-    FAR_FROM_DATA = "far_from_data"
-    NO_DATA = "no_data"
-    NOTHING_NEW = "nothing_new"  # a confident send of values the teammate already has
-
-
-@dataclass(frozen=True, slots=True)
-class Decision:
-    """One answer of the policy, with everything the teacher needs to judge it."""
-
-    action: str | None
-    confidence: float
-    boundary: tuple[str, str] | None
-    confidence_threshold: float
-    distance: float
-    distance_threshold: float
-    reason: Reason
-
-    @property
-    def autonomous(self) -> bool:
-        """True when the robot may act without asking."""
-        return self.reason is Reason.CONFIDENT
 
 
 def _platt_loss(f: NDArray[np.float64], t: NDArray[np.float64], a: float, b: float) -> float:
@@ -237,44 +216,6 @@ class GaussianMixtureClassifier(ClassifierMixin, BaseEstimator):
         return np.exp(joint - logsumexp(joint, axis=1, keepdims=True))
 
 
-def _svm_binary(
-    sv: NDArray[np.float64],
-    gamma: float,
-    w: NDArray[np.float64],
-    b: float,
-    slope: float,
-    offset: float,
-    xs: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
-    p1 = expit(-(slope * (w @ k + b) + offset))
-    return np.array([1.0 - p1, p1])
-
-
-def _svm_multiclass(
-    sv: NDArray[np.float64],
-    gamma: float,
-    W: NDArray[np.float64],
-    intercept: NDArray[np.float64],
-    signs: NDArray[np.float64],
-    wins_i: NDArray[np.float64],
-    wins_j: NDArray[np.float64],
-    slope: NDArray[np.float64],
-    offset: NDArray[np.float64],
-    xs: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
-    dec = W @ k + intercept  # one-vs-one decision values, libsvm's pair order
-    total = signs @ dec
-    votes = wins_i @ (dec >= 0) + wins_j @ (dec < 0)
-    ovr = votes + total / (3 * (np.abs(total) + 1))  # sklearn's _ovr_decision_function
-    p = expit(-(slope * ovr + offset))
-    s = p.sum()
-    p = p / s if s != 0 else np.full(len(p), 1.0 / len(p))
-    p[(p > 1.0) & (p <= 1.0 + 1e-5)] = 1.0
-    return p
-
-
 def _svm_fast_proba(clf: CalibratedSVC) -> Proba:
     """Single-row ``clf.predict_proba`` in plain numpy, without sklearn's per-call checks.
 
@@ -307,24 +248,6 @@ def _svm_fast_proba(clf: CalibratedSVC) -> Proba:
     return partial(_svm_multiclass, sv, gamma, W, intercept, signs, wins_i, wins_j, slope, offset)
 
 
-def _gmm_posterior(
-    means: NDArray[np.float64],
-    chol: NDArray[np.float64],
-    const: NDArray[np.float64],
-    starts: NDArray[np.intp],
-    group: NDArray[np.intp],
-    log_prior: NDArray[np.float64],
-    xs: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    y = np.einsum("md,mde->me", xs - means, chol)
-    lp = const - 0.5 * (y * y).sum(axis=1)  # log weight + log density of each component
-    top = np.maximum.reduceat(lp, starts)
-    joint = top + np.log(np.add.reduceat(np.exp(lp - top[group]), starts)) + log_prior
-    joint -= joint.max()
-    p = np.exp(joint)
-    return p / p.sum()
-
-
 def _gmm_fast_proba(clf: GaussianMixtureClassifier) -> Proba:
     """Single-row posterior with all classes' components stacked into a few arrays."""
     means = np.concatenate([g.means_ for g in clf.mixtures_])
@@ -339,14 +262,6 @@ def _gmm_fast_proba(clf: GaussianMixtureClassifier) -> Proba:
     starts = np.cumsum([0, *sizes[:-1]])
     group = np.repeat(np.arange(len(sizes)), sizes)
     return partial(_gmm_posterior, means, chol, const, starts, group, clf.log_prior_.copy())
-
-
-def _reordered_proba(
-    clf: Any, cols: NDArray[np.intp], n_classes: int, xs: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    out = np.zeros(n_classes)
-    out[cols] = clf.predict_proba(xs.reshape(1, -1))[0]
-    return out
 
 
 def _fast_proba(clf: Any, classes: NDArray[np.str_]) -> Proba:
@@ -510,25 +425,6 @@ def _out_of_fold_proba(
         cols = np.searchsorted(classes, np.asarray(model.classes_).astype(str))
         proba[np.ix_(test, cols)] = model.predict_proba(Xs[test])
     return proba
-
-
-RUNNER_UP_TIE = 1e-6  # probabilities this close to the runner-up's tie with it
-
-
-@dataclass(frozen=True, slots=True)
-class _Policy:
-    """Everything ``decide`` reads, swapped in as one object at the end of ``fit``."""
-
-    n_features: int
-    mean: NDArray[np.float64]
-    scale: NDArray[np.float64]
-    distance_scale: NDArray[np.float64]
-    tree: cKDTree | None
-    distance_threshold: float
-    classes: tuple[str, ...]
-    proba: Proba | None
-    thresholds: tuple[tuple[float, ...], ...]
-    default_threshold: float
 
 
 class CBALearner(BaseEstimator):
@@ -739,15 +635,25 @@ class CBALearner(BaseEstimator):
         self.boundary_errors_: dict[tuple[str, str], int] = {}
         self.label_noise_ = np.zeros(n, dtype=bool)
         default = float(self.default_confidence_threshold)
-        self._labelled = None
         if n == 0:
             self.mean_ = np.zeros(d)
             self.scale_ = np.ones(d)
             self.distance_scale_ = self._distance_scale(d, np.zeros(d))
             self.mean_nn_distance_ = 0.0
             self.distance_threshold_ = 0.0
-            self._policy = _Policy(
-                d, self.mean_, self.scale_, self.distance_scale_, None, 0.0, (), None, (), default
+            self.policy_ = Policy(
+                d,
+                0,
+                self.mean_,
+                self.scale_,
+                self.distance_scale_,
+                None,
+                0.0,
+                (),
+                None,
+                (),
+                default,
+                None,
             )
             return self
 
@@ -765,7 +671,7 @@ class CBALearner(BaseEstimator):
             float(self.min_distance_threshold),
         )
         # every demonstration with its label, repeats included (neighbour_labels)
-        self._labelled = (cKDTree(Xd), np.array(labels, dtype=str))
+        labelled = (cKDTree(Xd), np.array(labels, dtype=str))
         # mislabels stay in the distance index; the classifier and its thresholds are
         # fitted on the rest (classes_ and oof_proba_ are theirs)
         if self.label_noise_share is not None:
@@ -807,8 +713,9 @@ class CBALearner(BaseEstimator):
                 tuple(self.confidence_thresholds_.get((a, b), default) for b in names)
                 for a in names
             )
-        self._policy = _Policy(
+        self.policy_ = Policy(
             n_features=d,
+            n_samples=n,
             mean=self.mean_,
             scale=self.scale_,
             distance_scale=self.distance_scale_,
@@ -818,81 +725,22 @@ class CBALearner(BaseEstimator):
             proba=proba,
             thresholds=table,
             default_threshold=default,
+            labelled=labelled,
         )
         return self
 
     def neighbour_labels(self, x: ArrayLike, k: int) -> list[str]:
-        """The actions of the ``k`` stored demonstrations nearest state ``x`` that lie
-        within the distance threshold, nearest first (fewer when fewer lie that close);
-        label noise included: what the robot has been told there.
-
-        Parameters
-        ----------
-        x : array-like of shape (n_features,)
-            A state in raw feature units.
-        k : int
-            How many neighbours at most.
-
-        Returns
-        -------
-        list of str
-        """
-        try:
-            labelled = self._labelled
-        except AttributeError:
-            raise NotFittedError("CBALearner.neighbour_labels called before fit") from None
-        if labelled is None or k < 1:
-            return []
-        tree, labels = labelled
-        xd = np.asarray(x, dtype=np.float64) / self.distance_scale_
-        dist, idx = tree.query(xd, k=min(k, len(labels)))
-        dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
-        return [
-            str(labels[i]) for d, i in zip(dist, idx, strict=True) if d <= self.distance_threshold_
-        ]
+        """The actions of the ``k`` stored demonstrations nearest ``x`` within the distance
+        threshold (:meth:`Policy.neighbour_labels`)."""
+        return self._fitted_policy("neighbour_labels").neighbour_labels(x, k)
 
     def decide(self, x: ArrayLike) -> Decision:
-        """The policy's answer for state ``x`` (raw feature units, shape (d,))."""
+        """The policy's answer for state ``x`` (raw feature units, shape (d,)); see
+        :meth:`Policy.decide`."""
+        return self._fitted_policy("decide").decide(x)
+
+    def _fitted_policy(self, method: str) -> Policy:
         try:
-            p = self._policy
+            return self.policy_
         except AttributeError:
-            raise NotFittedError("CBALearner.decide called before fit") from None
-        if type(x) is not np.ndarray or x.dtype != np.float64:
-            try:
-                x = np.asarray(x, dtype=np.float64)
-            except (TypeError, ValueError) as exc:
-                raise LearnerError(f"state must be a vector of numbers: {exc}") from exc
-        if x.shape != (p.n_features,):
-            raise LearnerError(f"state must have shape ({p.n_features},), got {x.shape}")
-        if not np.isfinite(x).all():
-            raise LearnerError("state contains NaN or inf")
-        if p.tree is None:
-            return Decision(None, 0.0, None, p.default_threshold, math.inf, 0.0, Reason.NO_DATA)
-        distance = float(p.tree.query(x / p.distance_scale)[0])
-        xs = (x - p.mean) / p.scale
-        if p.proba is None:
-            action, confidence, boundary, threshold = p.classes[0], 1.0, None, 0.0
-        else:
-            probs = p.proba(xs)
-            i = int(probs.argmax())
-            confidence = float(probs[i])
-            probs[i] = -1.0
-            j = int(probs.argmax())
-            row = p.thresholds[i]
-            # runner-ups tied with the best of them (saturated posteriors, all ≈ 0) name no
-            # boundary: take the most cautious, not whichever rounding put first
-            tied = np.flatnonzero(probs >= probs[j] - RUNNER_UP_TIE)
-            if len(tied) > 1:
-                j = int(tied[np.argmax([row[k] for k in tied])])
-            action = p.classes[i]
-            boundary = (action, p.classes[j])
-            threshold = row[j]
-        if distance > p.distance_threshold:
-            reason = Reason.FAR_FROM_DATA
-        elif confidence <= threshold:
-            reason = Reason.LOW_CONFIDENCE
-        else:
-            reason = Reason.CONFIDENT
-        return Decision(
-            action, confidence, boundary, threshold, distance, p.distance_threshold, reason
-        )
+            raise NotFittedError(f"CBALearner.{method} called before fit") from None

@@ -12,10 +12,8 @@ world's state), and the robot decides afresh on the next observation (docs/fault
 
 from __future__ import annotations
 
-import functools
 import logging
 import threading
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,9 +25,8 @@ from protocol.messages import ActionDone, encode
 from protocol.scenario import RobotSpec, Scenario
 from protocol.session import SessionConfig
 from protocol.transport import Inbox, ZenohTransport
-from robot_agent.background import BackgroundLearner
+from robot_agent.background import BackgroundLearner, LearnerFactory
 from robot_agent.core import RobotAgent
-from robot_agent.learner import CBALearner
 from robot_agent.store import DemoStore
 
 log = logging.getLogger(__name__)
@@ -67,6 +64,8 @@ def learner_params(spec: RobotSpec) -> dict[str, Any]:
 
 def check_learner(spec: RobotSpec, field: str) -> None:
     """Raise ConfigError naming ``field.<parameter>`` if the robot's learner is invalid."""
+    from robot_agent.learner import CBALearner  # a check, not a robot: scikit-learn is fine
+
     try:
         learner = CBALearner(**learner_params(spec))
     except TypeError as exc:
@@ -90,14 +89,14 @@ def feature_widths(cfg: RobotConfig) -> tuple[float | None, ...]:
     return tuple(b[1] - b[0] if b is not None and b[1] > b[0] else None for b in bounds)
 
 
-def make_learner_factory(cfg: RobotConfig) -> Callable[[], CBALearner]:
+def make_learner_factory(cfg: RobotConfig) -> LearnerFactory:
     """A picklable factory (it may be sent to the fit process) of this robot's learner;
     the distance gate measures each feature in units of its declared range."""
     params = {
         "feature_widths": feature_widths(cfg),
         **learner_params(cfg.scenario.robot(cfg.robot_id)),
     }
-    return functools.partial(CBALearner, **params)
+    return LearnerFactory(tuple(params.items()))
 
 
 WORLD_LOST = "world was unreachable while the action ran; abandoned"

@@ -10,7 +10,7 @@ import numpy as np
 from protocol.channel import Outbox
 from protocol.keys import Keys
 from protocol.messages import Request, encode
-from robot_agent.learner import Decision
+from robot_agent.policy import Decision
 
 __all__ = ["HOVER_AFTER", "OpenRequest", "RequestLifecycle", "is_hovering"]
 

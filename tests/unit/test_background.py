@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +17,9 @@ from sklearn.linear_model import LogisticRegression
 from protocol.errors import LearnerError
 from robot_agent.background import BackgroundLearner
 from robot_agent.learner import CBALearner
+from tests.fixtures.paths import BALLSORT
 
+REPO = Path(__file__).resolve().parents[2]
 TIMEOUT = 30.0
 
 # Gates live here, not in the estimator: clone() deep-copies parameters and a
@@ -81,7 +86,7 @@ def test_decisions_use_previous_model_while_relearning(gate: str) -> None:
         assert bg.wait_for(g2, TIMEOUT)
         assert bg.generation == g2
         assert bg.current is not first
-        assert bg.current.n_samples_ == 40
+        assert bg.current.n_samples == 40
         assert not bg.busy
 
 
@@ -94,7 +99,7 @@ def test_swap_is_atomic_and_generations_only_grow() -> None:
         def reader() -> None:
             while not stop.is_set():
                 generation, model = bg.snapshot()
-                seen.append((generation, None if model is None else model.n_samples_))
+                seen.append((generation, None if model is None else model.n_samples))
 
         thread = threading.Thread(target=reader)
         thread.start()
@@ -105,7 +110,7 @@ def test_swap_is_atomic_and_generations_only_grow() -> None:
         stop.set()
         thread.join(TIMEOUT)
         generation, model = bg.snapshot()  # the reader may not have run since the last swap
-        seen.append((generation, None if model is None else model.n_samples_))
+        seen.append((generation, None if model is None else model.n_samples))
 
     assert seen, "the reader never ran"
     generations = [g for g, _ in seen]
@@ -134,7 +139,7 @@ def test_requests_queued_during_a_fit_coalesce_to_the_newest(gate: str) -> None:
         assert bg.wait_for(g4, TIMEOUT)
         assert (g1, g2, g3, g4) == (1, 2, 3, 4)
         assert len(made) == 2  # g1, then only g4
-        assert bg.current.n_samples_ == 16
+        assert bg.current.n_samples == 16
         assert bg.wait_for(g2, 0.0)  # superseded by a newer model: satisfied at once
 
 
@@ -156,7 +161,7 @@ def test_failing_fit_keeps_old_model_and_records_the_error() -> None:
 
         again = bg.submit(*dataset(30))  # the worker survived
         assert bg.wait_for(again, TIMEOUT)
-        assert bg.current.n_samples_ == 30
+        assert bg.current.n_samples == 30
 
 
 def test_close_joins_the_worker_and_is_idempotent() -> None:
@@ -196,7 +201,7 @@ def test_submitted_data_is_a_snapshot(gate: str) -> None:
         y.append("c")
         GATES[gate].set()
         assert bg.wait_for(g, TIMEOUT)
-        assert bg.current.n_samples_ == 20
+        assert bg.current.n_samples == 20
         assert bg.current.decide([0.0, 0.0]).action == "a"
 
 
@@ -212,12 +217,12 @@ def test_an_older_background_fit_never_replaces_a_newer_fit_now(gate: str) -> No
     assert STARTED[gate].wait(TIMEOUT)
     new = bg.fit_now(*dataset(30))
     assert (old, new) == (1, 2)
-    assert bg.current.n_samples_ == 30
+    assert bg.current.n_samples == 30
     GATES[gate].set()
     bg.close()  # joins the worker: the old fit has finished by now
     assert len(calls) == 2
     assert bg.generation == new
-    assert bg.current.n_samples_ == 30
+    assert bg.current.n_samples == 30
 
 
 def test_fits_in_a_worker_process_give_the_same_policy_and_survive_errors() -> None:
@@ -244,3 +249,37 @@ def test_fits_in_a_worker_process_give_the_same_policy_and_survive_errors() -> N
 def test_unknown_fit_mode_is_refused() -> None:
     with pytest.raises(LearnerError, match="fit_in"):
         BackgroundLearner(lambda: CBALearner(), fit_in="gpu")
+
+
+def test_a_robot_that_fits_in_a_worker_never_imports_scikit_learn(tmp_path) -> None:
+    """The robot process decides from the worker's Policy alone (numpy and a KD-tree):
+    run in a fresh interpreter, so the test's own imports cannot hide one."""
+    script = """
+import sys
+import numpy as np
+from protocol.scenario import load_scenario
+from robot_agent.background import BackgroundLearner
+from robot_agent.node import RobotConfig, make_learner_factory
+
+sc = load_scenario(sys.argv[1])
+make = make_learner_factory(RobotConfig(sc, "A", sc.network_config()))
+rng = np.random.default_rng(0)
+X = np.vstack([rng.normal(c, 5.0, (8, 5)) for c in (0.0, 120.0, 240.0)])
+y = [a for a in ("Wait", "SortLeft", "PassRamp") for _ in range(8)]
+with BackgroundLearner(make, fit_in="process") as bg:
+    bg.fit_now(X[:12], y[:12])
+    assert bg.wait_for(bg.submit(X, y), 60)
+    decision = bg.current.decide(X[0])
+sklearn = sorted(m for m in sys.modules if m.startswith("sklearn"))[:3]
+print(decision.action, bg.current.n_samples, sklearn)
+"""
+    task2 = REPO / BALLSORT / "task2-shared.toml"
+    proc = subprocess.run(
+        [sys.executable, "-c", script, str(task2)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["Wait", "24", "[]"], proc.stdout

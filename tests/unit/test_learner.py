@@ -526,7 +526,7 @@ def test_fast_probability_path_equals_predict_proba(
         d = learner.decide(q)
         xs = (q - learner.mean_) / learner.scale_
         expected = learner.classifier_.predict_proba(xs[None, :])[0]
-        fast = learner._policy.proba(xs)
+        fast = learner.policy_.proba(xs)
         np.testing.assert_allclose(fast, expected, rtol=0, atol=1e-12)
         assert d.confidence == pytest.approx(expected.max(), abs=1e-12)
         top = np.sort(expected)
@@ -612,19 +612,19 @@ def test_runner_ups_tied_at_zero_take_the_most_cautious_boundary() -> None:
     runner-ups now name the boundary with the highest threshold, every time."""
     X, y = clusters(np.array([[0.0, 0], [30, 0], [0, 30]]), per=8, noise=1.0, seed=2)
     learner = CBALearner("gmm", random_state=0).fit(X, y)
-    names = learner._policy.classes
+    names = learner.policy_.classes
     a = names.index(y[0])
-    table = [list(row) for row in learner._policy.thresholds]
+    table = [list(row) for row in learner.policy_.thresholds]
     for k in range(len(names)):
         if k != a:
             table[a][k] = 0.7
-    probs = learner._policy.proba((X[0] - learner.mean_) / learner.scale_)
+    probs = learner.policy_.proba((X[0] - learner.mean_) / learner.scale_)
     probs[a] = -1.0
     first = int(probs.argmax())  # the runner-up rounding picks: not the cautious one
     cautious = next(k for k in range(len(names)) if k not in (a, first))
     table[a][cautious] = 1.0
-    learner._policy = dataclasses.replace(
-        learner._policy, thresholds=tuple(tuple(row) for row in table)
+    learner.policy_ = dataclasses.replace(
+        learner.policy_, thresholds=tuple(tuple(row) for row in table)
     )
     rng = np.random.default_rng(5)
     for reading in X[0] + rng.normal(0.0, 0.3, (20, 2)):

@@ -116,7 +116,7 @@ def _taught(tmp_path):
 
 
 def _policy_size(agent) -> int:
-    return agent.learner.current.n_samples_
+    return agent.learner.current.n_samples
 
 
 def test_the_hub_forgets_a_demonstration_and_the_robot_refits_without_it(tmp_path):
@@ -155,7 +155,7 @@ def test_the_hub_relabels_a_demonstration_and_the_policy_learns_the_new_label(tm
         assert s.robots["A"].store.all()[0].action == other
         i = [tuple(x) for x in agent.X].index(demo.state)
         assert agent.y[i] == other
-        assert other in agent.learner.current.classes_
+        assert other in agent.learner.current.classes
     finally:
         s.close()
 

@@ -1,0 +1,213 @@
+"""A fitted CBA policy and its decisions, without scikit-learn.
+
+What a robot needs to decide (docs/method.md §2): the classifier's probabilities as
+plain-numpy kernels, the per-boundary thresholds, the distance index. Fitting lives in
+:mod:`robot_agent.learner`; a robot that fits in a worker process imports only this.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+from scipy.special import expit
+
+from protocol.errors import LearnerError
+
+__all__ = ["Decision", "Policy", "Reason"]
+
+Proba = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+
+
+class Reason(StrEnum):
+    """Why a decision is, or is not, autonomous (shown to the teacher)."""
+
+    CONFIDENT = "confident"
+    LOW_CONFIDENCE = "low_confidence"
+    FAR_FROM_DATA = "far_from_data"
+    NO_DATA = "no_data"
+    NOTHING_NEW = "nothing_new"  # a confident send of values the teammate already has
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """One answer of the policy, with everything the teacher needs to judge it."""
+
+    action: str | None
+    confidence: float
+    boundary: tuple[str, str] | None
+    confidence_threshold: float
+    distance: float
+    distance_threshold: float
+    reason: Reason
+
+    @property
+    def autonomous(self) -> bool:
+        """True when the robot may act without asking."""
+        return self.reason is Reason.CONFIDENT
+
+
+def _svm_binary(
+    sv: NDArray[np.float64],
+    gamma: float,
+    w: NDArray[np.float64],
+    b: float,
+    slope: float,
+    offset: float,
+    xs: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
+    p1 = expit(-(slope * (w @ k + b) + offset))
+    return np.array([1.0 - p1, p1])
+
+
+def _svm_multiclass(
+    sv: NDArray[np.float64],
+    gamma: float,
+    W: NDArray[np.float64],
+    intercept: NDArray[np.float64],
+    signs: NDArray[np.float64],
+    wins_i: NDArray[np.float64],
+    wins_j: NDArray[np.float64],
+    slope: NDArray[np.float64],
+    offset: NDArray[np.float64],
+    xs: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
+    dec = W @ k + intercept  # one-vs-one decision values, libsvm's pair order
+    total = signs @ dec
+    votes = wins_i @ (dec >= 0) + wins_j @ (dec < 0)
+    ovr = votes + total / (3 * (np.abs(total) + 1))  # sklearn's _ovr_decision_function
+    p = expit(-(slope * ovr + offset))
+    s = p.sum()
+    p = p / s if s != 0 else np.full(len(p), 1.0 / len(p))
+    p[(p > 1.0) & (p <= 1.0 + 1e-5)] = 1.0
+    return p
+
+
+def _gmm_posterior(
+    means: NDArray[np.float64],
+    chol: NDArray[np.float64],
+    const: NDArray[np.float64],
+    starts: NDArray[np.intp],
+    group: NDArray[np.intp],
+    log_prior: NDArray[np.float64],
+    xs: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    y = np.einsum("md,mde->me", xs - means, chol)
+    lp = const - 0.5 * (y * y).sum(axis=1)  # log weight + log density of each component
+    top = np.maximum.reduceat(lp, starts)
+    joint = top + np.log(np.add.reduceat(np.exp(lp - top[group]), starts)) + log_prior
+    joint -= joint.max()
+    p = np.exp(joint)
+    return p / p.sum()
+
+
+def _reordered_proba(
+    clf: Any, cols: NDArray[np.intp], n_classes: int, xs: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    out = np.zeros(n_classes)
+    out[cols] = clf.predict_proba(xs.reshape(1, -1))[0]
+    return out
+
+
+RUNNER_UP_TIE = 1e-6  # probabilities this close to the runner-up's tie with it
+
+
+@dataclass(frozen=True, slots=True)
+class Policy:
+    """A fitted CBA policy: everything a decision reads, in numpy and a KD-tree.
+
+    :meth:`CBALearner.fit` builds one as ``policy_`` and swaps it in as one object. It
+    pickles without scikit-learn (its probability kernels are this module's functions
+    over plain arrays), so a robot that fits in a worker process receives only this and
+    never imports scikit-learn itself. A user-supplied classifier is the exception: its
+    own ``predict_proba`` comes along.
+    """
+
+    n_features: int
+    n_samples: int
+    mean: NDArray[np.float64]
+    scale: NDArray[np.float64]
+    distance_scale: NDArray[np.float64]
+    tree: cKDTree | None
+    distance_threshold: float
+    classes: tuple[str, ...]
+    proba: Proba | None
+    thresholds: tuple[tuple[float, ...], ...]
+    default_threshold: float
+    labelled: tuple[cKDTree, NDArray[np.str_]] | None  # every demonstration, repeats too
+
+    def decide(self, x: ArrayLike) -> Decision:
+        """The policy's answer for state ``x`` (raw feature units, shape (d,))."""
+        if type(x) is not np.ndarray or x.dtype != np.float64:
+            try:
+                x = np.asarray(x, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise LearnerError(f"state must be a vector of numbers: {exc}") from exc
+        if x.shape != (self.n_features,):
+            raise LearnerError(f"state must have shape ({self.n_features},), got {x.shape}")
+        if not np.isfinite(x).all():
+            raise LearnerError("state contains NaN or inf")
+        if self.tree is None:
+            return Decision(None, 0.0, None, self.default_threshold, math.inf, 0.0, Reason.NO_DATA)
+        distance = float(self.tree.query(x / self.distance_scale)[0])
+        xs = (x - self.mean) / self.scale
+        if self.proba is None:
+            action, confidence, boundary, threshold = self.classes[0], 1.0, None, 0.0
+        else:
+            probs = self.proba(xs)
+            i = int(probs.argmax())
+            confidence = float(probs[i])
+            probs[i] = -1.0
+            j = int(probs.argmax())
+            row = self.thresholds[i]
+            # runner-ups tied with the best of them (saturated posteriors, all ≈ 0) name no
+            # boundary: take the most cautious, not whichever rounding put first
+            tied = np.flatnonzero(probs >= probs[j] - RUNNER_UP_TIE)
+            if len(tied) > 1:
+                j = int(tied[np.argmax([row[k] for k in tied])])
+            action = self.classes[i]
+            boundary = (action, self.classes[j])
+            threshold = row[j]
+        if distance > self.distance_threshold:
+            reason = Reason.FAR_FROM_DATA
+        elif confidence <= threshold:
+            reason = Reason.LOW_CONFIDENCE
+        else:
+            reason = Reason.CONFIDENT
+        return Decision(
+            action, confidence, boundary, threshold, distance, self.distance_threshold, reason
+        )
+
+    def neighbour_labels(self, x: ArrayLike, k: int) -> list[str]:
+        """The actions of the ``k`` stored demonstrations nearest state ``x`` that lie
+        within the distance threshold, nearest first (fewer when fewer lie that close);
+        label noise included: what the robot has been told there.
+
+        Parameters
+        ----------
+        x : array-like of shape (n_features,)
+            A state in raw feature units.
+        k : int
+            How many neighbours at most.
+
+        Returns
+        -------
+        list of str
+        """
+        if self.labelled is None or k < 1:
+            return []
+        tree, labels = self.labelled
+        xd = np.asarray(x, dtype=np.float64) / self.distance_scale
+        dist, idx = tree.query(xd, k=min(k, len(labels)))
+        dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+        return [
+            str(labels[i]) for d, i in zip(dist, idx, strict=True) if d <= self.distance_threshold
+        ]
