@@ -11,7 +11,7 @@ from __future__ import annotations
 from protocol.errors import ConfigError
 from protocol.plugins import load_object
 from protocol.scenario import Scenario
-from robot_agent.node import check_learner
+from robot_agent.node import check_scenario_learner
 from teacher_hub.selection import get_selection
 from world_sim.world import create_world, drawing_class
 
@@ -28,7 +28,7 @@ def check_scenario(sc: Scenario) -> None:
             raise ConfigError("teacher.oracle", f"{sc.teacher.oracle!r} is not callable")
     get_selection(sc.teacher.selection)
     for i, robot in enumerate(sc.robots):
-        check_learner(robot, f"robots[{i}].learner")
+        check_scenario_learner(robot, f"robots[{i}].learner")
 
 
 def undeclared_ranges(sc: Scenario) -> dict[tuple[str, ...], list[str]]:

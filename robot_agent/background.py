@@ -24,7 +24,7 @@ from robot_agent.policy import Policy
 if TYPE_CHECKING:
     from robot_agent.learner import CBALearner
 
-__all__ = ["FIT_MODES", "BackgroundLearner", "LearnerFactory"]
+__all__ = ["FIT_MODES", "BackgroundLearner", "LearnerFactory", "check_learner"]
 
 FIT_MODES = ("thread", "process")
 
@@ -54,11 +54,11 @@ def _fit_in_worker(
         return make_learner().fit(X, y).policy_
 
 
-def _ready() -> bool:
-    """Imports the learner's dependencies in the fresh worker before the first fit."""
-    import robot_agent.learner  # noqa: F401  (the import is the point)
-
-    return True
+def check_learner(make_learner: Callable[[], CBALearner]) -> None:
+    """Build the learner and validate its parameters: TypeError for an unknown one,
+    ConfigError naming a bad value. Run in the fit process, it also imports what a fit
+    needs, so the first fit takes a fit's time, not a start's."""
+    make_learner().check_params()
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -114,7 +114,7 @@ class BackgroundLearner:
             self._executor = self._new_executor()
             # spawn (fork + exec) the worker now, before any zenoh session opens; submit
             # returns once the process exists, and it imports on its own (wait_ready)
-            self._worker_ready = self._executor.submit(_ready)
+            self._worker_ready = self._executor.submit(check_learner, make_learner)
         # Built once: discovering the native libraries costs ~1-6 ms of GIL-holding work.
         self._pools = ThreadpoolController()
         self._cond = threading.Condition()
@@ -221,9 +221,12 @@ class BackgroundLearner:
         return executor
 
     def wait_ready(self, timeout: float | None = None) -> None:
-        """Wait until the fit worker has imported what a fit needs (at once when fits run
-        in this process), so the first fit after it takes a fit's time, not a start's."""
-        if self._worker_ready is not None:
+        """Wait until the fit worker has imported what a fit needs, so the first fit
+        after it takes a fit's time, not a start's; raise what :func:`check_learner`
+        raised there (in this process when fits run here)."""
+        if self._worker_ready is None:
+            check_learner(self._make_learner)
+        else:
             self._worker_ready.result(timeout=timeout)
 
     def _fit(self, X: np.ndarray, labels: list[str]) -> Policy:

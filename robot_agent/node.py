@@ -12,8 +12,10 @@ world's state), and the robot decides afresh on the next observation (docs/fault
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,7 +27,7 @@ from protocol.messages import ActionDone, encode
 from protocol.scenario import RobotSpec, Scenario
 from protocol.session import SessionConfig
 from protocol.transport import Inbox, ZenohTransport
-from robot_agent.background import BackgroundLearner, LearnerFactory
+from robot_agent.background import BackgroundLearner, LearnerFactory, check_learner
 from robot_agent.core import RobotAgent
 from robot_agent.store import DemoStore
 
@@ -62,19 +64,24 @@ def learner_params(spec: RobotSpec) -> dict[str, Any]:
     return {"random_state": 0, **spec.learner_params}
 
 
-def check_learner(spec: RobotSpec, field: str) -> None:
-    """Raise ConfigError naming ``field.<parameter>`` if the robot's learner is invalid."""
-    from robot_agent.learner import CBALearner  # a check, not a robot: scikit-learn is fine
-
+@contextlib.contextmanager
+def learner_errors(field: str) -> Iterator[None]:
+    """The learner's refusal of its parameters as a ConfigError naming
+    ``field.<parameter>``."""
     try:
-        learner = CBALearner(**learner_params(spec))
-    except TypeError as exc:
+        yield
+    except TypeError as exc:  # CBALearner(**params) with a name it does not take
         name = str(exc).rsplit(" ", 1)[-1].strip("'")
         raise ConfigError(f"{field}.{name}", "not a parameter of the learner") from None
-    try:
-        learner.check_params()
     except ConfigError as exc:
         raise ConfigError(f"{field}.{exc.field}", exc.reason) from None
+
+
+def check_scenario_learner(spec: RobotSpec, field: str) -> None:
+    """Raise ConfigError naming ``field.<parameter>`` if the robot's learner is invalid
+    (here, in this process: for ``flexmlfd check``)."""
+    with learner_errors(field):
+        check_learner(LearnerFactory(tuple(learner_params(spec).items())))
 
 
 def feature_widths(cfg: RobotConfig) -> tuple[float | None, ...]:
@@ -154,13 +161,16 @@ def run(cfg: RobotConfig, stop: threading.Event | None = None) -> None:
     """Run one robot until ``stop`` is set."""
     stop = stop or threading.Event()
     spec = cfg.scenario.robot(cfg.robot_id)
-    check_learner(spec, f"robots[{cfg.scenario.robot_ids.index(spec.id)}].learner")
-    store = DemoStore(cfg.database, cfg.scenario.state_names(cfg.robot_id))
     learner = BackgroundLearner(make_learner_factory(cfg), fit_in=spec.fit_in)
+    store: DemoStore | None = None
     try:
-        with ZenohTransport(cfg.network) as transport:
-            # the world starts its clock once every robot is there: be ready to fit first
+        # the learner's parameters are checked, and the fit worker has imported, before
+        # anything else starts: a bad parameter stops the robot here, naming it, and the
+        # world (which starts its clock once every robot is there) waits for no fit worker
+        with learner_errors(f"robots[{cfg.scenario.robot_ids.index(spec.id)}].learner"):
             learner.wait_ready(WORKER_START_TIMEOUT)
+        store = DemoStore(cfg.database, cfg.scenario.state_names(cfg.robot_id))
+        with ZenohTransport(cfg.network) as transport:
             agent = RobotAgent(
                 spec,
                 cfg.scenario.stop,
@@ -199,5 +209,6 @@ def run(cfg: RobotConfig, stop: threading.Event | None = None) -> None:
                 h.close()
     finally:
         learner.close()
-        store.close()
+        if store is not None:
+            store.close()
     log.info("robot %s stopped", cfg.robot_id)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import signal
 
+import psutil
 import pytest
 
 from protocol.keys import Keys
@@ -25,6 +26,11 @@ pytestmark = pytest.mark.integration
 TASK1 = "world_sim/tasks/ballsort/scenarios/task1.toml"
 
 
+def uses_sklearn(pid: int) -> bool:
+    """Whether the process has mapped any of scikit-learn's compiled modules."""
+    return any("/sklearn/" in m.path for m in psutil.Process(pid).memory_maps())
+
+
 def test_sigkill_mid_learning_loses_nothing_and_resumes_the_same_policy(
     tmp_path, session_name, processes
 ):
@@ -39,7 +45,7 @@ def test_sigkill_mid_learning_loses_nothing_and_resumes_the_same_policy(
 
     processes.start("router", "router", "--listen", endpoint, "--no-multicast")
     robot_a = processes.start("robot-A", "robot", TASK1, "--id", "A", *common, *net)
-    processes.start("robot-B", "robot", TASK1, "--id", "B", *common, *net)
+    robot_b = processes.start("robot-B", "robot", TASK1, "--id", "B", *common, *net)
     hub = processes.start("hub", "hub", TASK1, *common, *net, "--summary", str(tmp_path / "s.json"))
     processes.start("world", "world", TASK1, *common, *net)
 
@@ -55,6 +61,10 @@ def test_sigkill_mid_learning_loses_nothing_and_resumes_the_same_policy(
         with rec.lock:
             acked_before = list(rec.acked["A"])
             status_before = list(rec.status["A"])
+        # a robot that fits in its worker process decides without scikit-learn loaded
+        children = psutil.Process(robot_b.pid).children()  # its fit worker, a resource tracker
+        assert any(uses_sklearn(c.pid) for c in children), "no fit worker with scikit-learn"
+        assert not uses_sklearn(robot_b.pid), "the robot process loaded scikit-learn"
         on_disk = stored_demo_ids(db)
         missing = set(acked_before) - set(on_disk)
         assert not missing, f"acknowledged but not stored: {missing}"
