@@ -26,6 +26,7 @@ from sklearn.utils import check_random_state
 from protocol.errors import ConfigError, LearnerError, NotFittedError
 from robot_agent.policy import (
     Decision,
+    NearestIndex,
     Policy,
     Proba,
     Reason,
@@ -278,7 +279,7 @@ def _fast_proba(clf: Any, classes: NDArray[np.str_]) -> Proba:
     return partial(_reordered_proba, clf, cols, len(classes))
 
 
-def build_distance_index(points: NDArray[np.float64]) -> tuple[cKDTree, float]:
+def build_distance_index(points: NDArray[np.float64]) -> tuple[NearestIndex, float]:
     """KD-tree over the distinct states and their mean nearest-neighbour distance.
 
     Each distinct state's distance to its nearest *other* distinct state, averaged: exact
@@ -287,11 +288,12 @@ def build_distance_index(points: NDArray[np.float64]) -> tuple[cKDTree, float]:
     With fewer than two distinct states there is no scale and the mean is 0.
     """
     distinct = np.unique(points, axis=0)
-    tree = cKDTree(distinct)
+    index = NearestIndex(distinct)
     if len(distinct) < 2:
-        return tree, 0.0
+        return index, 0.0
+    tree = index.tree if index.tree is not None else cKDTree(distinct)
     dist, _ = tree.query(distinct, k=2)
-    return tree, float(dist[:, 1].mean())
+    return index, float(dist[:, 1].mean())
 
 
 def contradicted_labels(
@@ -671,7 +673,7 @@ class CBALearner(BaseEstimator):
             float(self.min_distance_threshold),
         )
         # every demonstration with its label, repeats included (neighbour_labels)
-        labelled = (cKDTree(Xd), np.array(labels, dtype=str))
+        labelled = (NearestIndex(Xd), np.array(labels, dtype=str))
         # mislabels stay in the distance index; the classifier and its thresholds are
         # fitted on the rest (classes_ and oof_proba_ are theirs)
         if self.label_noise_share is not None:

@@ -15,14 +15,70 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
-from scipy.special import expit
 
 from protocol.errors import LearnerError
 
-__all__ = ["Decision", "Policy", "Reason"]
+__all__ = ["Decision", "NearestIndex", "Policy", "Reason"]
 
 Proba = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+
+#: From this many points a distance index is a scipy KD-tree; below, a numpy scan, as
+#: fast as the tree's query up to about 2,000 points, and without importing scipy
+#: (about 0.5 s of CPU at every robot's start).
+KD_TREE_FROM = 2048
+
+
+def _expit(z: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The logistic function, stable for any z (scipy.special.expit without scipy)."""
+    return 0.5 * (1.0 + np.tanh(0.5 * z))
+
+
+class NearestIndex:
+    """The stored points nearest a query, by Euclidean distance: a numpy scan of all of
+    them, or a KD-tree once there are ``KD_TREE_FROM`` (built where the index is made,
+    which is the fitting process)."""
+
+    __slots__ = ("points", "tree")
+
+    def __init__(self, points: NDArray[np.float64]) -> None:
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.tree: Any = None
+        if len(self.points) >= KD_TREE_FROM:
+            from scipy.spatial import cKDTree  # only a robot with this much data pays for it
+
+            self.tree = cKDTree(self.points)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def __getstate__(self) -> tuple[NDArray[np.float64], Any]:
+        return self.points, self.tree
+
+    def __setstate__(self, state: tuple[NDArray[np.float64], Any]) -> None:
+        self.points, self.tree = state
+
+    def nearest(self, x: NDArray[np.float64]) -> float:
+        """Distance from ``x`` to the nearest point."""
+        if self.tree is not None:
+            return float(self.tree.query(x)[0])
+        diff = self.points - x
+        return math.sqrt(float(np.einsum("ij,ij->i", diff, diff).min()))
+
+    def k_nearest(self, x: NDArray[np.float64], k: int) -> tuple[NDArray[np.float64], NDArray]:
+        """Distances and indices of the ``k`` nearest points (at most all), nearest first;
+        equal distances in index order."""
+        k = min(k, len(self.points))
+        if self.tree is not None:
+            dist, idx = self.tree.query(x, k=k)
+            return np.atleast_1d(dist), np.atleast_1d(idx)
+        diff = self.points - x
+        squared = np.einsum("ij,ij->i", diff, diff)
+        if k < len(squared):  # the k smallest and everything tied with the k-th
+            candidates = np.flatnonzero(squared <= np.partition(squared, k - 1)[k - 1])
+        else:
+            candidates = np.arange(len(squared))
+        idx = candidates[np.lexsort((candidates, squared[candidates]))][:k]
+        return np.sqrt(squared[idx]), idx
 
 
 class Reason(StrEnum):
@@ -63,7 +119,7 @@ def _svm_binary(
     xs: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
-    p1 = expit(-(slope * (w @ k + b) + offset))
+    p1 = _expit(-(slope * (w @ k + b) + offset))
     return np.array([1.0 - p1, p1])
 
 
@@ -84,7 +140,7 @@ def _svm_multiclass(
     total = signs @ dec
     votes = wins_i @ (dec >= 0) + wins_j @ (dec < 0)
     ovr = votes + total / (3 * (np.abs(total) + 1))  # sklearn's _ovr_decision_function
-    p = expit(-(slope * ovr + offset))
+    p = _expit(-(slope * ovr + offset))
     s = p.sum()
     p = p / s if s != 0 else np.full(len(p), 1.0 / len(p))
     p[(p > 1.0) & (p <= 1.0 + 1e-5)] = 1.0
@@ -122,7 +178,7 @@ RUNNER_UP_TIE = 1e-6  # probabilities this close to the runner-up's tie with it
 
 @dataclass(frozen=True, slots=True)
 class Policy:
-    """A fitted CBA policy: everything a decision reads, in numpy and a KD-tree.
+    """A fitted CBA policy: everything a decision reads, in numpy.
 
     :meth:`CBALearner.fit` builds one as ``policy_`` and swaps it in as one object. It
     pickles without scikit-learn (its probability kernels are this module's functions
@@ -136,13 +192,13 @@ class Policy:
     mean: NDArray[np.float64]
     scale: NDArray[np.float64]
     distance_scale: NDArray[np.float64]
-    tree: cKDTree | None
+    tree: NearestIndex | None  # the distinct demonstrated states
     distance_threshold: float
     classes: tuple[str, ...]
     proba: Proba | None
     thresholds: tuple[tuple[float, ...], ...]
     default_threshold: float
-    labelled: tuple[cKDTree, NDArray[np.str_]] | None  # every demonstration, repeats too
+    labelled: tuple[NearestIndex, NDArray[np.str_]] | None  # every demonstration, repeats too
 
     def decide(self, x: ArrayLike) -> Decision:
         """The policy's answer for state ``x`` (raw feature units, shape (d,))."""
@@ -157,7 +213,7 @@ class Policy:
             raise LearnerError("state contains NaN or inf")
         if self.tree is None:
             return Decision(None, 0.0, None, self.default_threshold, math.inf, 0.0, Reason.NO_DATA)
-        distance = float(self.tree.query(x / self.distance_scale)[0])
+        distance = self.tree.nearest(x / self.distance_scale)
         xs = (x - self.mean) / self.scale
         if self.proba is None:
             action, confidence, boundary, threshold = self.classes[0], 1.0, None, 0.0
@@ -206,8 +262,7 @@ class Policy:
             return []
         tree, labels = self.labelled
         xd = np.asarray(x, dtype=np.float64) / self.distance_scale
-        dist, idx = tree.query(xd, k=min(k, len(labels)))
-        dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+        dist, idx = tree.k_nearest(xd, k)
         return [
             str(labels[i]) for d, i in zip(dist, idx, strict=True) if d <= self.distance_threshold
         ]
