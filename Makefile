@@ -46,6 +46,7 @@ test-slow: $(STAMP) system-tools
 # Every figure of docs/performance.md, each beside its baseline (several minutes).
 bench: $(STAMP)
 	$(BIN)/python benchmarks/learner_bench.py
+	$(BIN)/python benchmarks/fit_bench.py
 	$(BIN)/python benchmarks/messaging_bench.py
 	$(BIN)/python benchmarks/hub_bench.py
 	$(BIN)/python benchmarks/viewer_bench.py

@@ -147,6 +147,7 @@ if __name__ == "__main__" and sys.argv[1:3] == ["--role", "bare"]:
     sys.exit(0)
 
 # the orchestrator and the probe (never the bare baseline) from here on
+import contextlib  # noqa: E402
 import json  # noqa: E402
 import os  # noqa: E402
 import queue  # noqa: E402
@@ -190,6 +191,7 @@ from _common import (  # noqa: E402
 from protocol.errors import FlexmlfdError  # noqa: E402
 from protocol.messages import Request, Status  # noqa: E402
 from protocol.scenario import Scenario, load_scenario  # noqa: E402
+from robot_agent.fit_pool import POOL_ENV  # noqa: E402
 from robot_agent.node import RobotConfig, make_learner_factory  # noqa: E402
 from robot_agent.store import DemoStore  # noqa: E402
 from world_sim.tasks.beacon.oracle import beacon_homing  # noqa: E402
@@ -210,7 +212,8 @@ EPISODE_TIMEOUT = 30.0
 KINDS = ("robot", "bare")
 PROFILE_RATE = 100  # py-spy samples per second
 PROFILED = 3  # robot processes sampled with py-spy (merged)
-RSS_TARGET_MB = 150
+RSS_TARGET_MB = 100  # per robot, its fitting included (issue: half the memory per robot)
+STARTUP_TARGET_S = 20.0  # 50 robots ready
 ROBOTS_TARGET = 50
 
 
@@ -226,10 +229,11 @@ def write_scenario(
     speed: float,
     mode: str = "client",
     episode_timeout: float = 0.0,
+    fit_in: str = "pool",
 ) -> Scenario:
     """beacon3.toml with N robots, this run's session, data directory and router, at
-    ``speed``, every learner fitting in a thread, and no end before the run is stopped;
-    ``episode_timeout`` (simulated seconds) replaces the scenario's unless 0."""
+    ``speed``, every learner fitting where ``fit_in`` says, and no end before the run is
+    stopped; ``episode_timeout`` (simulated seconds) replaces the scenario's unless 0."""
     import tomli_w
 
     data = tomllib.loads(BASE_SCENARIO.read_text())
@@ -242,7 +246,7 @@ def write_scenario(
     }
     (robots,) = data["robots"]
     robots["count"] = n
-    robots["learner"] = {**robots.get("learner", {}), "fit_in": "thread"}
+    robots["learner"] = {**robots.get("learner", {}), "fit_in": fit_in}
     data["stop"] = {**data.get("stop", {}), "max_sim_time": 1e6}
     if episode_timeout:
         world = data.setdefault("world", {})
@@ -596,6 +600,27 @@ def memory_of(pids: Sequence[int]) -> list[dict[str, float]]:
     return out
 
 
+def pool_pids(address: Path) -> list[int]:
+    """The fit pool serving ``address`` (none with fit_in thread, or before a robot ran)."""
+    import psutil
+
+    return [
+        p.pid for p in psutil.process_iter(["cmdline"]) if str(address) in (p.info["cmdline"] or [])
+    ]
+
+
+def fitting_pids(address: Path, fleet: Sequence[int]) -> list[int]:
+    """What fits for the fleet: its host's pool, and the robots' own children (a worker
+    process per robot with fit_in process, and multiprocessing's resource tracker)."""
+    import psutil
+
+    kids = []
+    for pid in fleet:
+        with contextlib.suppress(psutil.Error):
+            kids += [c.pid for c in psutil.Process(pid).children(recursive=True)]
+    return sorted(set(pool_pids(address)) | set(kids))
+
+
 def rss_of(pids: Sequence[int]) -> dict[int, float]:
     import psutil
 
@@ -718,6 +743,7 @@ class FleetConfig:
     episode_timeout: float = EPISODE_TIMEOUT
     profile_dir: Path | None = None
     startup_timeout: float = 0.0  # 0: 60 s + 8 s per robot
+    fit_in: str = "pool"  # the robots' learner.fit_in
 
 
 def _start_logged(children: Children, argv: list[str], log_path: Path) -> subprocess.Popen:
@@ -760,7 +786,12 @@ def run_fleet(cfg: FleetConfig, say: Callable[[str], None] = lambda _m: None) ->
         cfg.speed,
         cfg.zenoh_mode,
         cfg.episode_timeout,
+        cfg.fit_in,
     )
+    # this run's own fit pool (robots started with fit_in = "pool" start it), so that its
+    # memory is found and counted, and no pool of an earlier run serves this one
+    pool_address = tmp / "fit-pool.sock"
+    os.environ[POOL_ENV] = str(pool_address)
     filled: dict[str, Any] = {}
     if cfg.kind == "robot":
         filled = prefill(sc, cfg.demos, cfg.seed)
@@ -847,6 +878,7 @@ def run_fleet(cfg: FleetConfig, say: Callable[[str], None] = lambda _m: None) ->
             send_line(probe, "stop")
             load = watch.stop()
             mem = memory_of(pids["fleet"])
+            fit_mem = memory_of(fitting_pids(pool_address, pids["fleet"]))
             world_mem = memory_of(pids["world"])
             died = [p.args[-1] for p in fleet if p.poll() is not None]
             if world.poll() is not None:
@@ -868,7 +900,17 @@ def run_fleet(cfg: FleetConfig, say: Callable[[str], None] = lambda _m: None) ->
                 if p.poll() is None:
                     p.send_signal(signal.SIGINT)
     finally:
+        os.environ.pop(POOL_ENV, None)
+        for pid in pool_pids(pool_address):  # it would linger after its last robot
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGTERM)
         shutil.rmtree(tmp, ignore_errors=True)
+    result["fit_memory"] = _mem_stats(fit_mem)
+    result["fit_processes"] = len(fit_mem)
+    result["memory_per_robot_with_fitting"] = {
+        k: (sum(m[k] for m in mem) + sum(m[k] for m in fit_mem)) / cfg.robots
+        for k in ("rss_mb", "pss_mb")
+    }
     cpu = {k: {pid: cpu1[k][pid] - v for pid, v in cpu0[k].items() if pid in cpu1[k]} for k in cpu0}
     result.update(
         summarise_fleet(
@@ -980,7 +1022,8 @@ def summarise_fleet(
 COLUMNS = (
     *("N", "procs", "decisions", "p50", "p99", "p99 ratio", "met≤period", "met≤100ms"),
     *("1st-obs p99", "met 1st-obs", "skip/lost", "act/wait", "RT", "CPU/proc", "CPU ratio"),
-    *("world CPU", "RSS", "USS", "PSS", "RSS ratio", "load avg", "holds"),
+    *("world CPU", "RSS", "USS", "PSS", "RSS ratio", "RSS/robot+fit", "PSS/robot+fit"),
+    *("start s", "load avg", "holds"),
 )
 NOTE = (
     "Latencies in ms, memory in MB per process (mean over the processes); ratio = robot /"
@@ -990,7 +1033,9 @@ NOTE = (
     " robots with an action in the window / robots waiting on a request at the end (no hub);"
     " RT: simulated / wall seconds of the observations; CPU: share of one core; load avg:"
     " 1-minute load average at the window's start and end; holds: met ≥ 99 % in real time"
-    " (and, after the slash, by the 1st-obs latency)."
+    " (and, after the slash, by the 1st-obs latency); RSS/robot+fit: the robots' and their"
+    " fit pool's (or workers') memory summed, divided by N; start s: from the first robot"
+    " started to observations flowing to every robot."
 )
 
 
@@ -1055,6 +1100,9 @@ def rows_of(runs: list[dict[str, Any]], comparisons: list[dict[str, Any]]) -> li
                 fmt(r["memory"]["uss_mb_mean"]),
                 fmt(r["memory"]["pss_mb_mean"]),
                 fmt_ratio(comp.get("rss_ratio", math.nan)) if mine else "",
+                fmt(r["memory_per_robot_with_fitting"]["rss_mb"]),
+                fmt(r["memory_per_robot_with_fitting"]["pss_mb"]),
+                fmt(r["startup_s"], 1),
                 f"{lo['window_start']:.1f}→{lo['window_end']:.1f}",
                 ("yes" if r["holds"] else "NO") + ("/yes" if r["holds_first_obs"] else "/NO"),
             )
@@ -1077,8 +1125,14 @@ def verdict_of(runs: list[dict[str, Any]]) -> dict[str, Any]:
     at = next((r for r in robots if r["robots"] == out["largest_n"]), None)
     for k in ("rss", "uss", "pss"):
         out[f"{k}_mb_at_largest"] = at["memory"][f"{k}_mb_mean"] if at else math.nan
+    for k in ("rss", "pss"):
+        with_fit = at["memory_per_robot_with_fitting"][f"{k}_mb"] if at else math.nan
+        out[f"{k}_mb_per_robot_with_fitting_at_largest"] = with_fit
+    out["startup_s_at_largest"] = at["startup_s"] if at else math.nan
     out["pass"] = bool(
-        out["largest_n"] >= ROBOTS_TARGET and out["rss_mb_at_largest"] < RSS_TARGET_MB
+        out["largest_n"] >= ROBOTS_TARGET
+        and out["rss_mb_per_robot_with_fitting_at_largest"] <= RSS_TARGET_MB
+        and out["startup_s_at_largest"] <= STARTUP_TARGET_S
     )
     return out
 
@@ -1161,6 +1215,12 @@ def main() -> None:
     parser.add_argument("--speed", type=float, default=1.0, help="simulation speed (1: real time)")
     parser.add_argument("--no-bare", action="store_true", help="skip the bare baseline")
     parser.add_argument(
+        "--fit-in",
+        choices=("pool", "thread", "process"),
+        default="pool",
+        help="where the robots fit (learner.fit_in; default pool: one per host)",
+    )
+    parser.add_argument(
         "--profile",
         nargs="?",
         const=Path(tempfile.gettempdir()) / "flexmlfd-scale-profiles",
@@ -1215,6 +1275,7 @@ def main() -> None:
                 demos=demos,
                 speed=args.speed,
                 zenoh_mode=args.zenoh_mode,
+                fit_in=args.fit_in,
                 profile_dir=args.profile if args.profile and n == max(counts) else None,
             )
             try:
@@ -1249,8 +1310,10 @@ def main() -> None:
         f" {verdict['largest_n']} (every N up to {verdict['largest_n_all_below']} holds;"
         f" counted from the first usable observation: {verdict['largest_n_first_obs']});"
         f" RSS per robot there {fmt(verdict['rss_mb_at_largest'])} MB (PSS"
-        f" {fmt(verdict['pss_mb_at_largest'])}, USS {fmt(verdict['uss_mb_at_largest'])});"
-        f" target {ROBOTS_TARGET} robots under {RSS_TARGET_MB} MB"
+        f" {fmt(verdict['pss_mb_at_largest'])}, USS {fmt(verdict['uss_mb_at_largest'])}),"
+        f" {fmt(verdict['rss_mb_per_robot_with_fitting_at_largest'])} MB with its fitting;"
+        f" ready in {fmt(verdict['startup_s_at_largest'], 1)} s; target {ROBOTS_TARGET}"
+        f" robots at ≤ {RSS_TARGET_MB} MB each with fitting, ready in ≤ {STARTUP_TARGET_S:.0f} s"
         f" {'[green]PASS' if verdict['pass'] else '[red]FAIL'}"
     )
     print_profiles(con, ok)
@@ -1264,6 +1327,7 @@ def main() -> None:
             "scenario": str(BASE_SCENARIO.relative_to(REPO)),
             "speed": args.speed,
             "zenoh_mode": args.zenoh_mode,
+            "fit_in": args.fit_in,
             "duration_s": duration,
             "warmup_s": warmup,
             "demos_per_robot": demos,

@@ -41,6 +41,10 @@ class ConfigError(FlexmlfdError, ValueError):
         self.field = field
         self.reason = message
 
+    def __reduce__(self) -> tuple[type[ConfigError], tuple[str, str]]:
+        # pickled across processes (a fit pool's parameter check): rebuilt from its fields
+        return type(self), (self.field, self.reason)
+
 
 class TransportError(FlexmlfdError):
     """The transport (zenoh) failed; the library's exception is chained as __cause__."""

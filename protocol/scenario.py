@@ -301,7 +301,7 @@ class CommonSpec:
         _require(self.modulo >= 0, "modulo", f"must be >= 0, got {self.modulo}")
 
 
-FIT_IN = ("process", "thread")
+FIT_IN = ("process", "thread", "pool")
 
 
 @dataclass(frozen=True)
@@ -403,7 +403,8 @@ class RobotSpec:
     @property
     def fit_in(self) -> str:
         """Where re-learning runs: a worker ``process`` (no GIL contention with the control
-        loop) or a ``thread`` (saves a process per robot)."""
+        loop), a ``thread`` (saves a process per robot), or the host's fit ``pool``
+        (one fitting process shared by the robots of a host)."""
         return self.learner.get("fit_in", "process")
 
     @property

@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike
 from threadpoolctl import ThreadpoolController
 
 from protocol.errors import LearnerError
+from robot_agent.fit_pool import FitPoolClient
 from robot_agent.policy import Policy
 
 if TYPE_CHECKING:
@@ -26,7 +27,7 @@ if TYPE_CHECKING:
 
 __all__ = ["FIT_MODES", "BackgroundLearner", "LearnerFactory", "check_learner"]
 
-FIT_MODES = ("thread", "process")
+FIT_MODES = ("thread", "process", "pool")
 
 
 @dataclass(frozen=True)
@@ -92,9 +93,11 @@ class BackgroundLearner:
 
     ``fit_in="process"`` removes the GIL contention altogether: fits run in one worker
     process (spawned, never forked: safe beside a zenoh session), and only the fitted
-    learner comes back, unpickled by the worker thread. It costs one Python process per
-    robot (~100 MB) and a spawn at start-up; ``make_learner`` must then be picklable
-    (e.g. ``functools.partial(CBALearner, ...)``, not a lambda).
+    :class:`Policy` comes back, unpickled by the worker thread. It costs one Python
+    process per robot (~136 MB) and a spawn at start-up. ``fit_in="pool"`` sends the fits
+    to the host's shared fit pool instead (:mod:`robot_agent.fit_pool`), started by the
+    first robot that finds none: one such process for all the robots of a host. Both
+    need a picklable ``make_learner`` (:class:`LearnerFactory`, not a lambda).
     """
 
     def __init__(
@@ -110,6 +113,10 @@ class BackgroundLearner:
         self.fit_in = fit_in
         self._executor: ProcessPoolExecutor | None = None
         self._worker_ready: Future | None = None
+        self._pool: FitPoolClient | None = None
+        if fit_in == "pool":
+            self._pool = FitPoolClient()
+            self._pool.connect()  # starts the host's pool if none runs, before zenoh
         if fit_in == "process":
             self._executor = self._new_executor()
             # spawn (fork + exec) the worker now, before any zenoh session opens; submit
@@ -183,12 +190,10 @@ class BackgroundLearner:
             self._processed = max(self._processed, self._issued)
             self._cond.notify_all()
 
-    def _install(
-        self, generation: int, learner: Policy | None, error: BaseException | None
-    ) -> None:
+    def _install(self, generation: int, policy: Policy | None, error: BaseException | None) -> None:
         with self._cond:
-            if learner is not None and generation > self._state[0]:
-                self._state = (generation, learner)
+            if policy is not None and generation > self._state[0]:
+                self._state = (generation, policy)
             if error is not None:
                 self.last_error = error
             self._processed = max(self._processed, generation)
@@ -204,11 +209,11 @@ class BackgroundLearner:
                 generation, X, labels = self._pending
                 self._pending = None
             try:
-                learner = self._fit(X, labels)
+                policy = self._fit(X, labels)
             except Exception as exc:  # keep the worker and the previous model alive
                 self._install(generation, None, exc)
             else:
-                self._install(generation, learner, None)
+                self._install(generation, policy, None)
 
     @staticmethod
     def _new_executor() -> ProcessPoolExecutor:
@@ -224,12 +229,18 @@ class BackgroundLearner:
         """Wait until the fit worker has imported what a fit needs, so the first fit
         after it takes a fit's time, not a start's; raise what :func:`check_learner`
         raised there (in this process when fits run here)."""
-        if self._worker_ready is None:
+        if self._pool is not None:
+            self._pool.call(check_learner, self._make_learner)
+        elif self._worker_ready is None:
             check_learner(self._make_learner)
         else:
             self._worker_ready.result(timeout=timeout)
 
     def _fit(self, X: np.ndarray, labels: list[str]) -> Policy:
+        if self._pool is not None:
+            return self._pool.call(
+                _fit_in_worker, self._make_learner, X, labels, self._native_threads
+            )
         if self._executor is None:
             with self._pools.limit(limits=self._native_threads):
                 return self._make_learner().fit(X, labels).policy_
@@ -275,6 +286,8 @@ class BackgroundLearner:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
             gc.collect()  # finalise the pool's queues (their semaphores) before exit
+        if self._pool is not None:
+            self._pool.close()
 
     def __enter__(self) -> BackgroundLearner:
         return self

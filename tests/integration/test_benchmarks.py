@@ -88,6 +88,9 @@ def test_scale_bench_quick(tmp_path: Path):
         assert positive(r["cpu_share"]["world"]), kind
         assert r["probe_rejected"] == 0, kind
     assert runs["robot"]["demos"]["per_robot"] > 0
+    assert runs["robot"]["fit_processes"] == 1, "the two robots share one fit pool"
+    with_fit = runs["robot"]["memory_per_robot_with_fitting"]["rss_mb"]
+    assert with_fit > runs["robot"]["memory"]["rss_mb_mean"], "the pool's memory is counted"
     bare = runs["bare"]  # a fixed action on every observation after an action: it acts
     assert bare["decisions"] > 0 and bare["robots_acting"] == 2
     assert math.isfinite(bare["latency"]["p50_ms"]) and math.isfinite(bare["met_deadline"])
@@ -111,3 +114,17 @@ def test_decision_bench_quick(tmp_path: Path):
         assert not r["died"] and positive(r["real_time_factor"]), r["kind"]
     bare = next(r for r in report["over_zenoh"] if r["kind"] == "bare")
     assert bare["decisions"] > 0 and math.isfinite(bare["latency"]["p50_ms"])
+
+
+def test_fit_bench_quick(tmp_path: Path):
+    """Two robot processes per fitting mode; the pool is one process for both."""
+    report = run_bench("fit_bench.py", tmp_path / "fit.json")
+    runs = {r["mode"]: r for r in report["runs"]}
+    assert set(runs) == {"process", "pool", "thread"}
+    assert runs["pool"]["processes"] == 3, "two robots and their one pool"
+    assert runs["process"]["processes"] >= 4, "two robots and a worker each"
+    for mode, r in runs.items():
+        assert r["fit"]["n"] == 4 and positive(r["fit"]["p50_ms"]), mode
+        assert positive(r["rss_mb_per_robot_with_fitting"]), mode
+    pool, process = runs["pool"], runs["process"]
+    assert pool["rss_mb_per_robot_with_fitting"] < process["rss_mb_per_robot_with_fitting"]

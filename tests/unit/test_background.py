@@ -2,20 +2,24 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.linear_model import LogisticRegression
 
 from protocol.errors import LearnerError
 from robot_agent.background import BackgroundLearner
+from robot_agent.fit_pool import POOL_ENV
 from robot_agent.learner import CBALearner
 from tests.fixtures.paths import BALLSORT
 
@@ -251,14 +255,18 @@ def test_unknown_fit_mode_is_refused() -> None:
         BackgroundLearner(lambda: CBALearner(), fit_in="gpu")
 
 
-def test_a_robot_that_fits_in_a_worker_never_imports_scikit_learn(tmp_path) -> None:
-    """The robot process decides from the worker's Policy alone (numpy and a KD-tree):
-    run in a fresh interpreter, so the test's own imports cannot hide one."""
+@pytest.mark.parametrize("fit_in", ["process", "pool"])
+def test_a_robot_that_fits_in_a_worker_never_imports_scikit_learn(fit_in: str) -> None:
+    """The robot process decides from the worker's (or the host pool's) Policy alone
+    (numpy only, scipy neither: its distance index is a numpy scan below
+    ``KD_TREE_FROM`` points): run in a fresh interpreter, so the test's own imports
+    cannot hide one."""
     script = """
 import sys
 import numpy as np
 from protocol.scenario import load_scenario
 from robot_agent.background import BackgroundLearner
+from robot_agent.fit_pool import POOL_ENV
 from robot_agent.node import RobotConfig, make_learner_factory
 
 sc = load_scenario(sys.argv[1])
@@ -266,20 +274,26 @@ make = make_learner_factory(RobotConfig(sc, "A", sc.network_config()))
 rng = np.random.default_rng(0)
 X = np.vstack([rng.normal(c, 5.0, (8, 5)) for c in (0.0, 120.0, 240.0)])
 y = [a for a in ("Wait", "SortLeft", "PassRamp") for _ in range(8)]
-with BackgroundLearner(make, fit_in="process") as bg:
+with BackgroundLearner(make, fit_in=sys.argv[2]) as bg:
     bg.fit_now(X[:12], y[:12])
     assert bg.wait_for(bg.submit(X, y), 60)
     decision = bg.current.decide(X[0])
-sklearn = sorted(m for m in sys.modules if m.startswith("sklearn"))[:3]
-print(decision.action, bg.current.n_samples, sklearn)
+heavy = sorted(m for m in sys.modules if m.split(".")[0] in ("sklearn", "scipy"))[:3]
+print(decision.action, bg.current.n_samples, heavy)
 """
     task2 = REPO / BALLSORT / "task2-shared.toml"
-    proc = subprocess.run(
-        [sys.executable, "-c", script, str(task2)],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    with tempfile.TemporaryDirectory(prefix="fp-") as home:  # a pool of the test's own
+        pool = str(Path(home) / "pool.sock")
+        proc = subprocess.run(
+            [sys.executable, "-c", script, str(task2), fit_in],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env={**os.environ, POOL_ENV: pool},
+        )
+        for survivor in psutil.process_iter(["cmdline"]):
+            if pool in (survivor.info["cmdline"] or []):
+                survivor.kill()
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["Wait", "24", "[]"], proc.stdout
