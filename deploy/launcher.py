@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import shlex
 import shutil
 import signal
@@ -44,6 +45,8 @@ from protocol.keys import KeyKind, Keys
 from protocol.messages import Status, TeacherStatus, decode
 from protocol.scenario import Scenario
 from protocol.transport import ZenohTransport
+from robot_agent import fit_pool
+from robot_agent.fit_pool import POOL_ENV
 from teacher_hub.node import TEACHERS
 from teacher_hub.views import Phase
 
@@ -163,6 +166,7 @@ class Child:
     restart_at: float | None = None  # monotonic time of a scheduled restart
     # it inherits the launcher's terminal (the teacher UI); it writes its own log_path
     terminal: bool = False
+    env: dict[str, str] | None = None  # added to the launcher's environment
 
     def start(self, note: str = "") -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -170,11 +174,16 @@ class Child:
             if note:
                 logf.write(f"--- flexmlfd up: {note} ---\n".encode())
                 logf.flush()
+            env = {**os.environ, **self.env} if self.env else None
             if self.terminal:
-                self.proc = subprocess.Popen(self.argv)
+                self.proc = subprocess.Popen(self.argv, env=env)
             else:
                 self.proc = subprocess.Popen(
-                    self.argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+                    self.argv,
+                    stdout=logf,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                    env=env,
                 )
 
     def alive(self) -> bool:
@@ -245,6 +254,14 @@ def wait_for_port(endpoint: str, deadline: float) -> bool:
 CHILD_ROUTER_WAIT = 30.0
 
 
+def session_fit_pool(sc: Scenario) -> Path | None:
+    """The fit pool of the session's robots with ``fit_in = "pool"``: the session's own
+    (so its memory is the session's, and it stops with it), unless the user named one."""
+    if os.environ.get(POOL_ENV) or all(sc.robot(r).fit_in != "pool" for r in sc.robot_ids):
+        return None
+    return fit_pool.default_address(sc.session)
+
+
 def plan_children(cfg: LaunchConfig) -> list[Child]:
     sc = cfg.scenario
     logs = sc.data_path / "logs"
@@ -259,6 +276,7 @@ def plan_children(cfg: LaunchConfig) -> list[Child]:
                 role="router",
             )
         )
+    pool = session_fit_pool(sc)
     for rid in sc.robot_ids:
         children.append(
             Child(
@@ -266,6 +284,7 @@ def plan_children(cfg: LaunchConfig) -> list[Child]:
                 _cli("robot", *common, "--id", rid),
                 logs / f"robot-{rid}.log",
                 role="robot",
+                env={POOL_ENV: str(pool)} if pool else None,
             )
         )
     kind = cfg.teacher_kind
@@ -382,6 +401,8 @@ def run(
                 exit_code = 1
         finally:
             _stop_all(children)
+            if (pool := session_fit_pool(sc)) is not None:
+                fit_pool.stop(pool)
         summary_file = data / "summary.json"
         if exit_code == 0 and cfg.teacher_kind == "none":
             _wait_for_summary(summary_file, started_wall, stop)

@@ -39,7 +39,7 @@ from typing import Any
 
 from protocol.errors import LearnerError
 
-__all__ = ["POOL_ENV", "FitPoolClient", "default_address", "serve"]
+__all__ = ["POOL_ENV", "FitPoolClient", "default_address", "serve", "stop"]
 
 POOL_ENV = "FLEXMLFD_FIT_POOL"  # a socket path: overrides default_address()
 START_TIMEOUT = 30.0  # wall seconds for a new pool to listen (a crowded start)
@@ -56,14 +56,30 @@ def _code_stamp() -> str:
     return f"{sys.executable}\0{root}\0{newest}"
 
 
-def default_address() -> Path:
+def default_address(session: str = "") -> Path:
     """The host's pool for this interpreter and code: ``$FLEXMLFD_FIT_POOL``, else a
-    socket in ``$XDG_RUNTIME_DIR`` (or the temporary directory) /flexmlfd-<uid>/."""
-    if os.environ.get(POOL_ENV):
+    socket in ``$XDG_RUNTIME_DIR`` (or the temporary directory) /flexmlfd-<uid>/; with
+    ``session``, that session's own pool there (what ``flexmlfd up`` gives its robots)."""
+    if os.environ.get(POOL_ENV) and not session:
         return Path(os.environ[POOL_ENV])
     base = Path(os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir())
-    key = hashlib.sha256(_code_stamp().encode()).hexdigest()[:16]
+    key = hashlib.sha256(f"{_code_stamp()}\0{session}".encode()).hexdigest()[:16]
     return base / f"flexmlfd-{os.getuid()}" / f"fit-pool-{key}.sock"
+
+
+def stop(address: Path) -> int | None:
+    """Stop the pool at ``address`` if one runs (a session's, at the session's end);
+    returns its pid, or None when none answered."""
+    with _locked(address):
+        try:
+            conn = Client(str(address), family="AF_UNIX", authkey=_authkey(address))
+        except (OSError, EOFError):
+            return None
+        with conn:
+            conn.send((None, ()))
+            _, pid = conn.recv()
+    os.kill(pid, signal.SIGTERM)  # it stops listening at once and exits within a second
+    return int(pid)
 
 
 def _authkey(address: Path) -> bytes:

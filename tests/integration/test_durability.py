@@ -18,17 +18,13 @@ from tests.fixtures.durability import (
     assert_same_decisions,
     offline_policy,
     stored_demo_ids,
+    uses_sklearn,
 )
 from tests.fixtures.processes import exit_code, free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
 TASK1 = "world_sim/tasks/ballsort/scenarios/task1.toml"
-
-
-def uses_sklearn(pid: int) -> bool:
-    """Whether the process has mapped any of scikit-learn's compiled modules."""
-    return any("/sklearn/" in m.path for m in psutil.Process(pid).memory_maps())
 
 
 def test_sigkill_mid_learning_loses_nothing_and_resumes_the_same_policy(

@@ -1,7 +1,9 @@
-"""The host's fit pool: real pool processes on real Unix sockets, shared by learners."""
+"""The host's fit pool: real pool processes on real Unix sockets, shared by learners and
+by the robots of a session."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -18,9 +20,12 @@ import psutil
 import pytest
 
 from protocol.errors import ConfigError, LearnerError
+from robot_agent import fit_pool
 from robot_agent.background import BackgroundLearner, LearnerFactory
 from robot_agent.fit_pool import POOL_ENV, FitPoolClient
-from tests.fixtures.processes import wait_until
+from tests.fixtures.durability import uses_sklearn
+from tests.fixtures.paths import BALLSORT
+from tests.fixtures.processes import REPO, exit_code, free_port, wait_until
 
 TIMEOUT = 60.0
 MAKE = LearnerFactory((("classifier", "svm"), ("random_state", 0)))
@@ -34,10 +39,15 @@ def pool_address(monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
     address = home / "pool.sock"
     monkeypatch.setenv(POOL_ENV, str(address))
     yield address
-    for proc in psutil.process_iter(["cmdline"]):
-        if str(address) in (proc.info["cmdline"] or []):
-            proc.kill()
+    for proc in pools_at(address):
+        proc.kill()
     shutil.rmtree(home, ignore_errors=True)
+
+
+def pools_at(address: Path) -> list[psutil.Process]:
+    """The pool processes serving ``address`` (their command line names it)."""
+    named = str(address)
+    return [p for p in psutil.process_iter(["cmdline"]) if named in (p.info["cmdline"] or ())]
 
 
 def dataset(shift: float = 0.0) -> tuple[np.ndarray, list[str]]:
@@ -141,3 +151,34 @@ def test_a_pool_started_by_a_robot_stops_on_sigterm(pool_address: Path) -> None:
     pool.terminate()
     pool.wait(TIMEOUT)
     assert not pool_address.exists()
+
+
+def test_a_session_of_up_has_its_own_pool_that_stops_with_it(
+    tmp_path: Path, processes, session_name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Task 1 with both robots fitting in a pool, taught to completion by the fast
+    teacher: one pool for the session, a descendant of a robot (so the session's memory
+    counts it), the robots without scikit-learn, and no pool left after ``up``."""
+    monkeypatch.delenv(POOL_ENV, raising=False)
+    text = (REPO / BALLSORT / "task1.toml").read_text()
+    gmm = 'learner = { classifier = "gmm"'
+    pooled = text.replace(f"{gmm} }}", f'{gmm}, fit_in = "pool" }}')
+    assert pooled.count('fit_in = "pool"') == 2
+    scenario = tmp_path / "task1-pool.toml"
+    scenario.write_text(pooled)
+    address = fit_pool.default_address(session_name)
+    data = tmp_path / "run"
+    up = processes.up("up", str(scenario), session=session_name, data_dir=data, port=free_port())
+
+    assert wait_until(lambda: len(pools_at(address)) == 1 or up.poll() is not None, TIMEOUT)
+    (pool,) = pools_at(address)
+    robots = [p for p in psutil.Process(up.pid).children() if "robot" in p.cmdline()]
+    assert len(robots) == 2
+    assert pool.ppid() in {r.pid for r in robots}, "started by a robot of the session"
+    assert wait_until(lambda: uses_sklearn(pool.pid), TIMEOUT)
+    assert not any(uses_sklearn(r.pid) for r in robots)
+    assert exit_code(up, 300) == 0, processes.log("up")
+    summary = json.loads((data / "summary.json").read_text())
+    assert all(r["learned"] for r in summary["robots"].values())
+    assert wait_until(lambda: not pools_at(address), TIMEOUT), "the session's pool outlived it"
+    assert not address.exists()
