@@ -230,7 +230,7 @@ class BackgroundLearner:
         after it takes a fit's time, not a start's; raise what :func:`check_learner`
         raised there (in this process when fits run here)."""
         if self._pool is not None:
-            self._pool.call(check_learner, self._make_learner)
+            self._pool.call(check_learner, self._make_learner, timeout=timeout)
         elif self._worker_ready is None:
             check_learner(self._make_learner)
         else:

@@ -271,12 +271,18 @@ class FitPoolClient:
                     ) from exc
                 time.sleep(0.05)  # polling for the socket the new process binds
 
-    def call(self, fn: Callable[..., Any], *args: Any) -> Any:
-        """Run ``fn(*args)`` in the pool (both picklable) and return its result."""
+    def call(self, fn: Callable[..., Any], *args: Any, timeout: float | None = None) -> Any:
+        """Run ``fn(*args)`` in the pool (both picklable) and return its result; after
+        ``timeout`` seconds without one, LearnerError (and a new connection next time)."""
         with self._lock:
             try:
                 conn = self._connected()
                 conn.send((fn, args))
+                if not conn.poll(timeout):
+                    self._drop()  # a late reply must not answer the next call
+                    raise LearnerError(
+                        f"the fit pool at {self.address} gave no answer in {timeout} s"
+                    )
                 status, value = conn.recv()
             except (EOFError, OSError) as exc:
                 self._drop()
