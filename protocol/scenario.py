@@ -402,10 +402,10 @@ class RobotSpec:
 
     @property
     def fit_in(self) -> str:
-        """Where re-learning runs: a worker ``process`` (no GIL contention with the control
-        loop), a ``thread`` (saves a process per robot), or the host's fit ``pool``
-        (one fitting process shared by the robots of a host)."""
-        return self.learner.get("fit_in", "process")
+        """Where re-learning runs: the host's fit ``pool`` (one fitting process shared by
+        the robots of a host), a worker ``process`` of the robot's own, or a ``thread``
+        of the robot (no second process, but GIL contention with the control loop)."""
+        return self.learner.get("fit_in", "pool")
 
     @property
     def learner_params(self) -> dict[str, Any]:

@@ -44,6 +44,7 @@ __all__ = ["POOL_ENV", "FitPoolClient", "default_address", "serve", "stop"]
 POOL_ENV = "FLEXMLFD_FIT_POOL"  # a socket path: overrides default_address()
 START_TIMEOUT = 30.0  # wall seconds for a new pool to listen (a crowded start)
 LINGER = 30.0  # seconds the pool outlives its last robot: the next trial reuses it
+MAX_CLIENTS = 1024  # robot connections one pool serves at once (a thread each)
 _PACKAGES = ("robot_agent", "protocol")  # what a request or a reply unpickles
 
 log = logging.getLogger(__name__)
@@ -132,6 +133,9 @@ class _Pool:
                     fn, args = conn.recv()
                 except (EOFError, OSError):
                     return  # the robot closed its client or died
+                except Exception as exc:  # read whole but not unpicklable here: say so
+                    conn.send(("error", LearnerError(f"the fit pool cannot read it: {exc!r}")))
+                    continue
                 try:
                     if fn is None:  # hello: the pool's pid, once counted
                         reply: tuple[str, Any] = ("ok", os.getpid())
@@ -175,13 +179,16 @@ def serve(
     log.info("fit pool %d at %s: %d workers", os.getpid(), address, workers)
 
     def accept() -> None:
-        while True:
+        while not stop.is_set():
             try:
                 conn = listener.accept()
-            except OSError:
-                return  # the listener was closed: the pool is stopping
-            except Exception as exc:  # a client with the wrong key: refuse it, go on
-                log.warning("fit pool refused a client: %s", exc)
+            except Exception as exc:  # a wrong key, or a client gone mid-handshake: go on
+                if not stop.is_set():
+                    log.warning("fit pool refused a client: %r", exc)
+                continue
+            if pool.clients >= MAX_CLIENTS:
+                log.warning("fit pool refused a client: %d connected", pool.clients)
+                conn.close()
                 continue
             threading.Thread(target=pool.serve_client, args=(conn,), daemon=True).start()
 
@@ -191,6 +198,7 @@ def serve(
             with _locked(address):  # no robot is starting a connection meanwhile
                 if pool.idle_long_enough():
                     log.info("fit pool %d: no robot for %.0f s, exiting", os.getpid(), linger)
+                    stop.set()
                     _close(listener, address, mine)
                     return
     _close(listener, address, mine)
@@ -229,7 +237,10 @@ class FitPoolClient:
         """Connect now, starting the pool if none listens (call before opening a zenoh
         session, as any process start should be)."""
         with self._lock:
-            self._connected()
+            try:
+                self._connected()
+            except (OSError, EOFError) as exc:  # e.g. a directory this user cannot write
+                raise LearnerError(f"cannot reach the fit pool at {self.address}: {exc}") from exc
 
     def _connected(self) -> Connection:
         if self._conn is not None:

@@ -182,3 +182,20 @@ def test_a_session_of_up_has_its_own_pool_that_stops_with_it(
     assert all(r["learned"] for r in summary["robots"].values())
     assert wait_until(lambda: not pools_at(address), TIMEOUT), "the session's pool outlived it"
     assert not address.exists()
+
+
+def test_a_robot_with_a_bad_learner_parameter_stops_naming_it(
+    tmp_path: Path, pool_address: Path, session_name: str
+) -> None:
+    text = (REPO / BALLSORT / "task1.toml").read_text()
+    bad = text.replace(
+        'learner = { classifier = "gmm" }', 'learner = { classifier = "gmm", cvv = 3 }', 1
+    )
+    scenario = tmp_path / "bad.toml"
+    scenario.write_text(bad)
+    robot = [sys.executable, "-m", "deploy.cli", "robot", str(scenario), "--id", "A"]
+    robot += ["--session", session_name, "--data-dir", str(tmp_path / "data")]
+    out = subprocess.run(robot, cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert "robots[0].learner.cvv: not a parameter of the learner" in out.stderr
+    assert "Traceback" not in out.stderr
