@@ -75,20 +75,22 @@ def _exit_with_parent(parent: int) -> None:
 
 
 class BackgroundLearner:
-    """Re-learns in a worker thread and swaps the new policy in atomically.
+    """Re-learns off the caller's thread and swaps the new policy in atomically.
 
-    Every :meth:`submit` gets the next generation number. The worker fits a fresh
+    Every :meth:`submit` gets the next generation number. A worker thread fits a fresh
     learner from ``make_learner`` on a snapshot of the data and, when done, replaces
     ``(generation, model)`` as one tuple, so a reader sees either the old or the new
     model, never a half-fitted one and never ``None`` after the first success. Requests
     that queue up while a fit runs coalesce: only the newest is fitted next. A fit that
     raises leaves the previous model in place and is kept in :attr:`last_error`.
 
-    The worker shares the GIL with the control loop: sklearn releases it inside libsvm,
-    but its pure-Python parts hold it for up to ``sys.getswitchinterval()`` (5 ms by
-    default) at a time. Worse, measured on 2 cores, were the native BLAS/OpenMP pools a
-    fit spins up on every core, starving the control loop of CPU; so each background
-    fit runs with those pools limited to ``native_threads`` (None: leave them alone).
+    With ``fit_in="thread"`` (this class's default; a scenario's is the pool) the fit
+    runs in a worker thread and shares the GIL with the control loop: sklearn releases
+    it inside libsvm, but its pure-Python parts hold it for up to
+    ``sys.getswitchinterval()`` (5 ms by default) at a time. Worse, measured on 2
+    cores, were the native BLAS/OpenMP pools a fit spins up on every core, starving the
+    control loop of CPU; so each fit runs with those pools limited to ``native_threads``
+    (None: leave them alone).
     benchmarks/learner_bench.py measures the resulting tick jitter.
 
     ``fit_in="process"`` removes the GIL contention altogether: fits run in one worker
@@ -122,8 +124,9 @@ class BackgroundLearner:
             # spawn (fork + exec) the worker now, before any zenoh session opens; submit
             # returns once the process exists, and it imports on its own (wait_ready)
             self._worker_ready = self._executor.submit(check_learner, make_learner)
-        # Built once: discovering the native libraries costs ~1-6 ms of GIL-holding work.
-        self._pools = ThreadpoolController()
+        # Built once, where fits run in this process: discovering the native libraries
+        # costs ~1-6 ms of GIL-holding work.
+        self._native_pools = ThreadpoolController() if fit_in == "thread" else None
         self._cond = threading.Condition()
         self._state: tuple[int, Policy | None] = (0, None)
         self._pending: tuple[int, np.ndarray, list[str]] | None = None
@@ -241,9 +244,10 @@ class BackgroundLearner:
             return self._pool.call(
                 _fit_in_worker, self._make_learner, X, labels, self._native_threads
             )
-        if self._executor is None:
-            with self._pools.limit(limits=self._native_threads):
+        if self._native_pools is not None:  # in this process
+            with self._native_pools.limit(limits=self._native_threads):
                 return self._make_learner().fit(X, labels).policy_
+        assert self._executor is not None  # the one mode left: a worker process
         future = self._executor.submit(
             _fit_in_worker, self._make_learner, X, labels, self._native_threads
         )
