@@ -402,10 +402,11 @@ class RobotSpec:
 
     @property
     def fit_in(self) -> str:
-        """Where re-learning runs: the host's fit ``pool`` (one fitting process shared by
-        the robots of a host), a worker ``process`` of the robot's own, or a ``thread``
-        of the robot (no second process, but GIL contention with the control loop)."""
-        return self.learner.get("fit_in", "pool")
+        """Where re-learning runs: a worker ``process`` of the robot's own (the fastest),
+        the host's fit ``pool`` (one fitting process shared by the robots of a host), or
+        a ``thread`` of the robot (no second process, but GIL contention with the
+        control loop)."""
+        return self.learner.get("fit_in", "process")
 
     @property
     def learner_params(self) -> dict[str, Any]:

@@ -84,7 +84,7 @@ class BackgroundLearner:
     that queue up while a fit runs coalesce: only the newest is fitted next. A fit that
     raises leaves the previous model in place and is kept in :attr:`last_error`.
 
-    With ``fit_in="thread"`` (this class's default; a scenario's is the pool) the fit
+    With ``fit_in="thread"`` (this class's default; a scenario's is a process) the fit
     runs in a worker thread and shares the GIL with the control loop: sklearn releases
     it inside libsvm, but its pure-Python parts hold it for up to
     ``sys.getswitchinterval()`` (5 ms by default) at a time. Worse, measured on 2
@@ -124,9 +124,9 @@ class BackgroundLearner:
             # spawn (fork + exec) the worker now, before any zenoh session opens; submit
             # returns once the process exists, and it imports on its own (wait_ready)
             self._worker_ready = self._executor.submit(check_learner, make_learner)
-        # Built once, where fits run in this process: discovering the native libraries
-        # costs ~1-6 ms of GIL-holding work.
-        self._native_pools = ThreadpoolController() if fit_in == "thread" else None
+        # where fits run in this process, built once after the first import of
+        # scikit-learn (discovering the native libraries costs ~1-6 ms of GIL-holding work)
+        self._native_pools: ThreadpoolController | None = None
         self._cond = threading.Condition()
         self._state: tuple[int, Policy | None] = (0, None)
         self._pending: tuple[int, np.ndarray, list[str]] | None = None
@@ -244,9 +244,14 @@ class BackgroundLearner:
             return self._pool.call(
                 _fit_in_worker, self._make_learner, X, labels, self._native_threads
             )
-        if self._native_pools is not None:  # in this process
+        if self.fit_in == "thread":
+            learner = self._make_learner()  # the first call imports scikit-learn
+            if self._native_pools is None:
+                # found after that import, so it limits scikit-learn's OpenMP and BLAS
+                # pools as well as numpy's: found before, it did not know them
+                self._native_pools = ThreadpoolController()
             with self._native_pools.limit(limits=self._native_threads):
-                return self._make_learner().fit(X, labels).policy_
+                return learner.fit(X, labels).policy_
         assert self._executor is not None  # the one mode left: a worker process
         future = self._executor.submit(
             _fit_in_worker, self._make_learner, X, labels, self._native_threads

@@ -13,7 +13,6 @@ from protocol.keys import Keys
 from protocol.scenario import load_scenario
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
-from robot_agent import fit_pool
 from tests.fixtures.durability import (
     Recorder,
     assert_same_decisions,
@@ -58,11 +57,9 @@ def test_sigkill_mid_learning_loses_nothing_and_resumes_the_same_policy(
         with rec.lock:
             acked_before = list(rec.acked["A"])
             status_before = list(rec.status["A"])
-        # the robots fit in the host's pool (A's death does not stop it) and decide
-        # without scikit-learn loaded
-        pool = str(fit_pool.default_address())
-        pools = [p for p in psutil.process_iter(["cmdline"]) if pool in (p.info["cmdline"] or ())]
-        assert len(pools) == 1 and uses_sklearn(pools[0].pid), "no fit pool with scikit-learn"
+        # a robot that fits in its worker process decides without scikit-learn loaded
+        children = psutil.Process(robot_b.pid).children()  # its fit worker, a resource tracker
+        assert any(uses_sklearn(c.pid) for c in children), "no fit worker with scikit-learn"
         assert not uses_sklearn(robot_b.pid), "the robot process loaded scikit-learn"
         on_disk = stored_demo_ids(db)
         missing = set(acked_before) - set(on_disk)
