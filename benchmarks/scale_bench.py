@@ -5,7 +5,10 @@ starts them: the project's router (``flexmlfd router``, ``tcp/127.0.0.1:<port>``
 multicast off), the world (``flexmlfd world``, kind beacon) and N robots (``flexmlfd
 robot``), all zenoh clients of the router (``--zenoh-mode``), from a per-N variant of
 world_sim/tasks/beacon/scenarios/beacon3.toml (``count = N``, speed 1.0, learners with ``fit_in =
-"thread"``, episodes of ``EPISODE_TIMEOUT`` = 30 s instead of 120 s, no hub). Before a
+"pool"``: one fitting process for the fleet, its memory counted per robot; episodes of
+``EPISODE_TIMEOUT`` = 30 s instead of 120 s; no hub, unless ``--teach`` starts one with
+the scenario's scripted teacher, so that robots ask, are answered and re-learn during
+the window). Before a
 robot starts, its SQLite store is filled with demonstrations (``DemoStore.add``): states
 from the beacon world run in this process with N robots driven by the oracle
 (``world_sim.tasks.beacon.oracle:beacon_homing``, with a few random actions for variety),
@@ -418,6 +421,7 @@ def run_probe(args: argparse.Namespace) -> None:
     after_wait: Counter[str] = Counter()  # decisions ending a wait (request open)
     requests: Counter[str] = Counter()
     withdrawn: Counter[str] = Counter()
+    acks: Counter[str] = Counter()  # demonstrations a robot stored (a hub answered it)
     modes: dict[str, str] = {}
     reordered = dones = 0  # act/done arriving after the observation sent after it
     seen_obs: set[str] = set()
@@ -431,7 +435,7 @@ def run_probe(args: argparse.Namespace) -> None:
 
         handles = [
             transport.subscribe(keys.all_robots(suffix), on_sample)
-            for suffix in ("obs", "act", "act/done", "request", "status")
+            for suffix in ("obs", "act", "act/done", "request", "status", "ack")
         ]
         threading.Thread(target=read_stdin, daemon=True).start()
         signal_ready()
@@ -504,6 +508,9 @@ def run_probe(args: argparse.Namespace) -> None:
                     tr.asked_since_done = True
                 if window:
                     (requests if req.open else withdrawn)[rid] += 1
+            elif kind is KeyKind.ACK:
+                if window:
+                    acks[rid] += 1
             elif kind is KeyKind.STATUS:
                 env = rejections.decode(key, payload, Status)
                 if env is not None:
@@ -524,6 +531,7 @@ def run_probe(args: argparse.Namespace) -> None:
             "after_wait": dict(after_wait),
             "requests": dict(requests),
             "withdrawn": dict(withdrawn),
+            "acks": dict(acks),
             "modes_at_end": modes,
             "real_time_factor": rtf,
             "done_after_its_obs": [reordered, dones],
@@ -744,6 +752,7 @@ class FleetConfig:
     profile_dir: Path | None = None
     startup_timeout: float = 0.0  # 0: 60 s + 8 s per robot
     fit_in: str = "pool"  # the robots' learner.fit_in
+    teach: bool = False  # a hub with the scenario's scripted teacher answers requests
 
 
 def _start_logged(children: Children, argv: list[str], log_path: Path) -> subprocess.Popen:
@@ -834,6 +843,11 @@ def run_fleet(cfg: FleetConfig, say: Callable[[str], None] = lambda _m: None) ->
             world = _start_logged(
                 children, [*world_argv, "--log-level", "WARNING"], logs / "world.log"
             )
+            hub = None
+            if cfg.teach and cfg.kind == "robot":  # the fleet learns during the window
+                hub_argv = ["-m", "deploy.cli", "hub", str(scenario_path), "--wait", "120"]
+                hub_argv += ["--quiet", "--no-exit", "--log-level", "WARNING"]
+                hub = _start_logged(children, hub_argv, logs / "hub.log")
             word = lines.wait_for(["FLOWING", "TIMEOUT"], startup_timeout + 30)
             result["startup_s"] = time.monotonic() - t_start
             if word.startswith("TIMEOUT"):
@@ -864,10 +878,13 @@ def run_fleet(cfg: FleetConfig, say: Callable[[str], None] = lambda _m: None) ->
                     out = cfg.profile_dir / f"{cfg.kind}-{cfg.robots}-{name}.txt"
                     spies.append((name, out, py_spy(pid, cfg.duration, out)))
             rss_peak: dict[int, float] = {}
+            fit_peak = 0.0  # the fitting processes' RSS summed, at its highest sample
             while (left := cfg.duration - (time.monotonic() - t0)) > 0:
                 time.sleep(min(5.0, left))
                 for pid, r in rss_of(pids["fleet"]).items():
                     rss_peak[pid] = max(rss_peak.get(pid, 0.0), r)
+                fitting = rss_of(fitting_pids(pool_address, pids["fleet"]))
+                fit_peak = max(fit_peak, sum(fitting.values()))
             window = time.monotonic() - t0
             cpu1 = {k: cpu_of(v) for k, v in pids.items()}
             threads = threads_cpu(pids["fleet"])
@@ -883,6 +900,8 @@ def run_fleet(cfg: FleetConfig, say: Callable[[str], None] = lambda _m: None) ->
             died = [p.args[-1] for p in fleet if p.poll() is not None]
             if world.poll() is not None:
                 died.append("world")
+            if hub is not None and hub.poll() is not None:
+                died.append("hub")
             probe_out = lines.last_json(60)
             for _name, _out, spy in spies:
                 if spy is not None:
@@ -907,6 +926,8 @@ def run_fleet(cfg: FleetConfig, say: Callable[[str], None] = lambda _m: None) ->
         shutil.rmtree(tmp, ignore_errors=True)
     result["fit_memory"] = _mem_stats(fit_mem)
     result["fit_processes"] = len(fit_mem)
+    result["fit_rss_peak_mb"] = fit_peak
+    result["taught"] = cfg.teach and cfg.kind == "robot"
     result["memory_per_robot_with_fitting"] = {
         k: (sum(m[k] for m in mem) + sum(m[k] for m in fit_mem)) / cfg.robots
         for k in ("rss_mb", "pss_mb")
@@ -990,6 +1011,7 @@ def summarise_fleet(
         "robots_waiting_at_end": sum(1 for m in probe["modes_at_end"].values() if m == "waiting"),
         "modes_at_end": dict(Counter(probe["modes_at_end"].values())),
         "requests_opened": sum(probe["requests"].values()),
+        "demonstrations_stored": sum(probe["acks"].values()),
         "real_time_factor": rtf,
         "holds": bool(in_time and met_deadline >= DEADLINE_MET_TARGET),
         "holds_first_obs": bool(in_time and met_first >= DEADLINE_MET_TARGET),
@@ -1215,6 +1237,12 @@ def main() -> None:
     parser.add_argument("--speed", type=float, default=1.0, help="simulation speed (1: real time)")
     parser.add_argument("--no-bare", action="store_true", help="skip the bare baseline")
     parser.add_argument(
+        "--teach",
+        action="store_true",
+        help="a hub with the scripted teacher answers the robots' requests: they learn,"
+        " and re-learn, during the window",
+    )
+    parser.add_argument(
         "--fit-in",
         choices=("pool", "thread", "process"),
         default="pool",
@@ -1276,6 +1304,7 @@ def main() -> None:
                 speed=args.speed,
                 zenoh_mode=args.zenoh_mode,
                 fit_in=args.fit_in,
+                teach=args.teach,
                 profile_dir=args.profile if args.profile and n == max(counts) else None,
             )
             try:
@@ -1289,7 +1318,10 @@ def main() -> None:
                 f"{n} {kind}: {r['decisions']} decisions, p99 {r['latency']['p99_ms']:.1f} ms,"
                 f" met {_pct(r['met_deadline'])} (from the first usable observation"
                 f" {_pct(r['met_deadline_first_obs'])}), real-time {r['real_time_factor']:.3f},"
-                f" RSS {r['memory']['rss_mb_mean']:.0f} MB, load"
+                f" RSS {r['memory']['rss_mb_mean']:.0f} MB"
+                f" ({r['memory_per_robot_with_fitting']['rss_mb']:.0f} with fitting),"
+                f" {r['requests_opened']} requests, {r['demonstrations_stored']} demonstrations"
+                f" stored, start-up {r['startup_s']:.1f} s, load"
                 f" {r['load_average']['window_end']:.1f}"
             )
     load = watch.stop()
@@ -1328,6 +1360,7 @@ def main() -> None:
             "speed": args.speed,
             "zenoh_mode": args.zenoh_mode,
             "fit_in": args.fit_in,
+            "teach": args.teach,
             "duration_s": duration,
             "warmup_s": warmup,
             "demos_per_robot": demos,

@@ -74,8 +74,9 @@ def test_hub_bench_quick(tmp_path: Path):
 
 @pytest.mark.slow
 def test_scale_bench_quick(tmp_path: Path):
-    """Two robot processes and two bare ones in beacon homing for a few seconds."""
-    report = run_bench("scale_bench.py", tmp_path / "scale.json")
+    """Two robot processes, taught by a hub, and two bare ones in beacon homing for a
+    few seconds."""
+    report = run_bench("scale_bench.py", tmp_path / "scale.json", "--teach")
     assert report["quick"] is True
     runs = {r["kind"]: r for r in report["runs"]}
     assert set(runs) == {"robot", "bare"}
@@ -89,6 +90,7 @@ def test_scale_bench_quick(tmp_path: Path):
         assert r["probe_rejected"] == 0, kind
     assert runs["robot"]["demos"]["per_robot"] > 0
     assert runs["robot"]["fit_processes"] == 1, "the two robots share one fit pool"
+    assert runs["robot"]["taught"] and not runs["bare"]["taught"]
     with_fit = runs["robot"]["memory_per_robot_with_fitting"]["rss_mb"]
     assert with_fit > runs["robot"]["memory"]["rss_mb_mean"], "the pool's memory is counted"
     bare = runs["bare"]  # a fixed action on every observation after an action: it acts
