@@ -100,8 +100,11 @@ def test_a_person_with_a_5_s_lag_teaches_task1_through_the_terminal(
             key = str(sc.robot(rid).actions.names.index(action) + 1)
             tmux("send-keys", "-t", tmux.target, key)
             given.append({"robot": rid, "request": req, "state": state, "action": action})
+            # a request withdrawn between the last look and the key press is refused
+            # ("no longer open", or "has no open request" when the robot has none left)
             tmux.wait_for(
-                rf"demonstrated {action} to {rid} \(request #{req}|no longer open|look again",
+                rf"demonstrated {action} to {rid} \(request #{req}|no longer open|look again"
+                rf"|robot {rid} has no open request",
                 20,
             )
         tmux.wait_for(r"learned 2/2", 10)
