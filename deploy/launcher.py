@@ -401,8 +401,9 @@ def run(
                 exit_code = 1
         finally:
             _stop_all(children)
-            if (pool := session_fit_pool(sc)) is not None:
-                fit_pool.stop(pool)
+            # the address the robots were given (the code's stamp may change meanwhile)
+            for pool in {c.env[POOL_ENV] for c in children if c.env and POOL_ENV in c.env}:
+                fit_pool.stop(Path(pool))
         summary_file = data / "summary.json"
         if exit_code == 0 and cfg.teacher_kind == "none":
             _wait_for_summary(summary_file, started_wall, stop)
