@@ -8,6 +8,7 @@ memory stays within a stated cap, and the session still learns to completion."""
 from __future__ import annotations
 
 import json
+import re
 import sqlite3
 from collections import Counter
 from pathlib import Path
@@ -146,6 +147,12 @@ def test_hostile_messages_are_counted_and_the_session_still_learns(
         assert r["learned"], (rid, r)
         counted[f"robot-{rid}"] = r["rejected"]
         counted[f"refused-{rid}"] = r["robot_refused"]
+    # the hub's own answer to a request withdrawn as it was sent is refused as well:
+    # a real refusal, not a hostile one, and the hub logs each (one line per ack)
+    hub_log = _read(data / "logs/hub.log")
+    for rid in summary["robots"]:
+        stale = len(re.findall(rf"robot {rid} refused hub-\S+: request \d+ is not open", hub_log))
+        counted[f"refused-{rid}"] -= stale
     print(f"counted {counted}")
     assert counted == dict(expected)
     out = processes.log("up")
