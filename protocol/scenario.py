@@ -156,6 +156,9 @@ class FeatureSpec:
     # feature -> [low, high]: the values a reading or a teammate's value may take; any
     # other is rejected and counted, never stored. Undeclared: |value| <= MAX_FEATURE_VALUE
     ranges: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+    # features the learner's distance gate matches exactly (counts, flags): a state is
+    # near the data only if a demonstration has the same values of them
+    exact: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         _require(len(self.o) > 0, "o", "a robot needs at least one observed feature")
@@ -172,6 +175,9 @@ class FeatureSpec:
         stray = [f for f in self.e if f not in self.c]
         _require(not stray, "e", f"{stray} are not communicated features (c)")
         features = set(self.o + self.s + self.c + self.t + self.team)
+        _names(self.exact, "exact")
+        for name in self.exact:
+            _require(name in features, "exact", f"{name!r} is not a feature of this robot")
         for name, bounds in self.ranges.items():
             _require(name in features, f"ranges.{name}", "is not a feature of this robot")
             _require(

@@ -25,6 +25,8 @@ from sklearn.utils import check_random_state
 
 from protocol.errors import ConfigError, LearnerError, NotFittedError
 from robot_agent.policy import (
+    EXACT_FAR,
+    EXACT_UNITS,
     Decision,
     NearestIndex,
     Policy,
@@ -279,13 +281,17 @@ def _fast_proba(clf: Any, classes: NDArray[np.str_]) -> Proba:
     return partial(_reordered_proba, clf, cols, len(classes))
 
 
-def build_distance_index(points: NDArray[np.float64]) -> tuple[NearestIndex, float]:
+def build_distance_index(
+    points: NDArray[np.float64], far: float = math.inf
+) -> tuple[NearestIndex, float]:
     """KD-tree over the distinct states and their mean nearest-neighbour distance.
 
     Each distinct state's distance to its nearest *other* distinct state, averaged: exact
     repeats (an empty queue reads (0, 0, 0) every time) would otherwise pull the mean
-    towards 0. O(n log n): a lexicographic sort, a tree build and n two-neighbour queries.
-    With fewer than two distinct states there is no scale and the mean is 0.
+    towards 0. Distances of ``far`` or more (a state alone with its values of the exact
+    features) are left out: they say nothing of how close demonstrations lie. O(n log n):
+    a lexicographic sort, a tree build and n two-neighbour queries. With fewer than two
+    distinct states, or none with a neighbour nearer than ``far``, the mean is 0.
     """
     distinct = np.unique(points, axis=0)
     index = NearestIndex(distinct)
@@ -293,7 +299,8 @@ def build_distance_index(points: NDArray[np.float64]) -> tuple[NearestIndex, flo
         return index, 0.0
     tree = index.tree if index.tree is not None else cKDTree(distinct)
     dist, _ = tree.query(distinct, k=2)
-    return index, float(dist[:, 1].mean())
+    near = dist[:, 1][dist[:, 1] < far]
+    return index, float(near.mean()) if len(near) else 0.0
 
 
 def contradicted_labels(
@@ -448,6 +455,12 @@ class CBALearner(BaseEstimator):
       floor (5 % of every width by default) keeps it from shrinking below sensor noise
       as readings pile up in one place: without it, a one-feature robot whose readings
       are noisy asks about every reading beyond the extremes seen so far, for ever.
+      ``exact_features`` (indices) must match: a state is near the data only if a
+      demonstration has the same values of them, and within the threshold in the
+      others (its distance is inf otherwise). For counts and flags where one step is a
+      different situation (a teammate more at the robot's beacon), which a distance
+      scaled by their spread or width would call near; the mean nearest-neighbour
+      distance is then taken among states that share their exact values.
     - confidence: ``cv``-fold stratified out-of-fold probabilities (shuffled with
       ``random_state``) of the same classifier; per boundary, the mean confidence of the
       points misclassified on it (see :func:`boundary_thresholds`). A boundary with no
@@ -497,6 +510,7 @@ class CBALearner(BaseEstimator):
         distance_multiplier: float = 3.0,
         min_distance_threshold: float = 0.05,
         feature_widths: Sequence[float | None] | None = None,
+        exact_features: Sequence[int] = (),
         default_confidence_threshold: float = 0.7,
         max_confidence_threshold: float = 0.95,
         label_noise_share: float = 0.8,
@@ -511,6 +525,7 @@ class CBALearner(BaseEstimator):
         self.distance_multiplier = distance_multiplier
         self.min_distance_threshold = min_distance_threshold
         self.feature_widths = feature_widths
+        self.exact_features = exact_features
         self.default_confidence_threshold = default_confidence_threshold
         self.max_confidence_threshold = max_confidence_threshold
         self.label_noise_share = label_noise_share
@@ -551,6 +566,18 @@ class CBALearner(BaseEstimator):
                     "feature_widths",
                     f"must be None or a sequence of widths > 0 or None, got {widths!r}",
                 )
+        exact = self.exact_features
+        indices = list(exact) if isinstance(exact, Sequence | np.ndarray) else None
+        if (
+            isinstance(exact, str)
+            or indices is None
+            or not all(isinstance(i, Integral) and not isinstance(i, bool) for i in indices)
+            or min(indices, default=0) < 0
+            or len(set(indices)) != len(indices)
+        ):
+            raise ConfigError(
+                "exact_features", f"must be a sequence of distinct feature indices, got {exact!r}"
+            )
         t = self.default_confidence_threshold
         if not (isinstance(t, Real) and not isinstance(t, bool) and 0.0 <= t <= 1.0):
             raise ConfigError("default_confidence_threshold", f"must be in [0, 1], got {t!r}")
@@ -593,15 +620,20 @@ class CBALearner(BaseEstimator):
 
     def _distance_scale(self, d: int, spread: NDArray[np.float64]) -> NDArray[np.float64]:
         """Each feature's unit in the distance: its declared width, else its spread in the
-        data, else 1 (a feature constant so far, in raw units)."""
+        data, else 1 (a feature constant so far, in raw units); an exact feature's unit
+        that over EXACT_UNITS."""
         scale = np.where(spread > 0, spread, 1.0)
-        if self.feature_widths is None:
-            return scale
-        widths = list(self.feature_widths)
-        if len(widths) != d:
-            raise LearnerError(f"feature_widths has {len(widths)} entries for {d} features")
-        declared = np.array([np.nan if w is None else float(w) for w in widths])
-        return np.where(np.isnan(declared), scale, declared)
+        if self.feature_widths is not None:
+            widths = list(self.feature_widths)
+            if len(widths) != d:
+                raise LearnerError(f"feature_widths has {len(widths)} entries for {d} features")
+            declared = np.array([np.nan if w is None else float(w) for w in widths])
+            scale = np.where(np.isnan(declared), scale, declared)
+        exact = list(self.exact_features)
+        if exact and max(exact) >= d:
+            raise LearnerError(f"exact_features names feature {max(exact)} of {d} features")
+        scale[exact] /= EXACT_UNITS
+        return scale
 
     @staticmethod
     def _check_data(X: ArrayLike, y: Sequence[str]) -> tuple[NDArray[np.float64], list[str]]:
@@ -667,7 +699,8 @@ class CBALearner(BaseEstimator):
         # of its spread so far, else raw): a first-ever value is far from everything seen
         self.distance_scale_ = self._distance_scale(d, spread)
         Xd = X / self.distance_scale_
-        tree, self.mean_nn_distance_ = build_distance_index(Xd)
+        far = EXACT_FAR if len(self.exact_features) else math.inf
+        tree, self.mean_nn_distance_ = build_distance_index(Xd, far)
         self.distance_threshold_ = max(
             float(self.distance_multiplier) * self.mean_nn_distance_,
             float(self.min_distance_threshold),
@@ -728,6 +761,7 @@ class CBALearner(BaseEstimator):
             thresholds=table,
             default_threshold=default,
             labelled=labelled,
+            exact_far=far,
         )
         return self
 

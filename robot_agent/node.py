@@ -96,11 +96,23 @@ def feature_widths(cfg: RobotConfig) -> tuple[float | None, ...]:
     return tuple(b[1] - b[0] if b is not None and b[1] > b[0] else None for b in bounds)
 
 
+def exact_features(cfg: RobotConfig) -> tuple[int, ...]:
+    """State-vector indices of the features the distance gate matches exactly
+    (``features.exact``; a teammate's ``<mate>.<f>`` is exact if ``f`` is)."""
+    spec = cfg.scenario.robot(cfg.robot_id)
+    f = spec.features
+    names = f.names(spec.team(cfg.scenario.robot_ids))
+    exact = set(f.exact)
+    return tuple(i for i, n in enumerate(names) if n in exact or n.rpartition(".")[2] in exact)
+
+
 def make_learner_factory(cfg: RobotConfig) -> LearnerFactory:
     """A picklable factory (it may be sent to the fit process) of this robot's learner;
-    the distance gate measures each feature in units of its declared range."""
+    the distance gate measures each feature in units of its declared range and matches
+    the exact ones."""
     params = {
         "feature_widths": feature_widths(cfg),
+        "exact_features": exact_features(cfg),
         **learner_params(cfg.scenario.robot(cfg.robot_id)),
     }
     return LearnerFactory(tuple(params.items()))

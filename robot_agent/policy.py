@@ -27,6 +27,14 @@ Proba = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 #: (about 0.5 s of CPU at every robot's start).
 KD_TREE_FROM = 2048
 
+#: An exact feature's unit in the distance is its width over this: one step of it, of
+#: at least 1e-6 of its width, outweighs any distance in the others, so the nearest
+#: demonstration always shares the state's exact values if any does.
+EXACT_UNITS = 1e12
+#: A nearest distance this large comes only from exact values no demonstration shares
+#: (an ordinary feature would have to be a thousand widths or spreads away).
+EXACT_FAR = 1e3
+
 
 def _expit(z: NDArray[np.float64]) -> NDArray[np.float64]:
     """The logistic function, stable for any z (scipy.special.expit without scipy)."""
@@ -199,6 +207,8 @@ class Policy:
     thresholds: tuple[tuple[float, ...], ...]
     default_threshold: float
     labelled: tuple[NearestIndex, NDArray[np.str_]] | None  # every demonstration, repeats too
+    # a nearest distance from here on means exact values never demonstrated: reported inf
+    exact_far: float = math.inf
 
     def decide(self, x: ArrayLike) -> Decision:
         """The policy's answer for state ``x`` (raw feature units, shape (d,))."""
@@ -214,6 +224,8 @@ class Policy:
         if self.tree is None:
             return Decision(None, 0.0, None, self.default_threshold, math.inf, 0.0, Reason.NO_DATA)
         distance = self.tree.nearest(x / self.distance_scale)
+        if distance >= self.exact_far:
+            distance = math.inf
         xs = (x - self.mean) / self.scale
         if self.proba is None:
             action, confidence, boundary, threshold = self.classes[0], 1.0, None, 0.0

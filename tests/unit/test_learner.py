@@ -5,18 +5,21 @@ from __future__ import annotations
 import dataclasses
 import math
 import pickle
+import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
+from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 from sklearn.base import clone
 from sklearn.linear_model import LogisticRegression
 from sklearn.neighbors import KNeighborsClassifier
 
 from protocol.errors import ConfigError, LearnerError, NotFittedError
-from protocol.scenario import load_scenario
+from protocol.scenario import load_scenario, scenario_from_dict
 from robot_agent.learner import (
     CalibratedSVC,
     CBALearner,
@@ -27,7 +30,7 @@ from robot_agent.learner import (
     contradicted_labels,
     platt_sigmoid,
 )
-from robot_agent.node import RobotConfig, feature_widths, make_learner_factory
+from robot_agent.node import RobotConfig, exact_features, feature_widths, make_learner_factory
 from tests.fixtures.paths import BALLSORT, BEACON
 
 CLASSIFIERS = ["svm", "gmm"]
@@ -209,6 +212,56 @@ def test_declared_widths_set_the_distance_units() -> None:
     # 30 units of the first feature: 0.6 of its spread, 0.12 of its declared width
     assert declared.decide([30.0, 0.0]).distance == pytest.approx(30 / 255)
     assert spread.decide([30.0, 0.0]).distance == pytest.approx(0.6)
+
+
+def _parked_and_searching() -> tuple[NDArray[np.float64], list[str]]:
+    """Beacon homing, smaller: distance to the beacon (mm), five bearings, the beacon the
+    robot is at (1, or -1 for none) and how many teammates are there. Parked alone:
+    Stop; searching far away, with 0 or 1 teammates at the beacon. Sparse in seven
+    continuous dimensions, so the gate is wide against one step of the count."""
+    rng = np.random.default_rng(5)
+
+    def states(n: int, low: float, high: float, mine: float, count: ArrayLike):
+        bearings = rng.uniform(-1.8, 1.8, (n, 5))
+        return np.column_stack([rng.uniform(low, high, n), bearings, np.full(n, mine), count])
+
+    parked = states(20, 0, 60, 1, np.zeros(20))
+    search = states(40, 1500, 4000, -1, rng.integers(2, size=40))
+    return np.vstack([parked, search]), ["Stop"] * 20 + ["Search"] * 40
+
+
+def test_an_exact_feature_never_demonstrated_at_that_value_is_far_from_data() -> None:
+    X, y = _parked_and_searching()
+    alone, overfull = np.r_[30.0, np.zeros(5), 1, 0], np.r_[30.0, np.zeros(5), 1, 1]
+    loose = CBALearner(random_state=0).fit(X, y)
+    exact = CBALearner(exact_features=[6, 7], random_state=0).fit(X, y)
+    # one teammate more is within the gate in units of the count's spread: a sure Stop
+    assert loose.decide(overfull).autonomous and loose.decide(overfull).action == "Stop"
+    far = exact.decide(overfull)
+    assert far.reason is Reason.FAR_FROM_DATA and far.distance == math.inf
+    assert exact.neighbour_labels(overfull, 3) == []
+    assert exact.decide(alone).autonomous and exact.decide(alone).action == "Stop"
+    # every (mybeacon, count) seen has neighbours: the gate's width is not theirs to set
+    assert exact.distance_threshold_ == pytest.approx(loose.distance_threshold_, rel=0.5)
+
+
+def test_a_state_alone_with_its_exact_values_leaves_the_mean_distance_alone() -> None:
+    X = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [50.0, 1.0]])
+    learner = CBALearner("gmm", exact_features=[1], feature_widths=[10.0, 1.0]).fit(
+        X, ["a", "a", "a", "b"]
+    )
+    assert learner.mean_nn_distance_ == pytest.approx(0.1)  # 1 of 10 among the three
+
+
+@pytest.mark.parametrize("exact", ["1", [1, 1], [-1], [0.5], [True], 3])
+def test_bad_exact_features_name_the_parameter(exact) -> None:
+    with pytest.raises(ConfigError, match="exact_features"):
+        CBALearner(exact_features=exact).fit([[0.0, 0.0]], ["a"])
+
+
+def test_exact_features_beyond_the_state_are_refused() -> None:
+    with pytest.raises(LearnerError, match="exact_features names feature 2 of 2"):
+        CBALearner(exact_features=[2]).fit([[0.0, 0.0]], ["a"])
 
 
 @pytest.mark.parametrize("widths", [[0.0, 1.0], [-1.0, 1.0], ["wide", 1.0], "12", math.inf])
@@ -458,6 +511,7 @@ def test_get_params_set_params_round_trip() -> None:
         "distance_multiplier": 2.5,
         "min_distance_threshold": 0.05,
         "feature_widths": (255.0, None),
+        "exact_features": (1,),
         "default_confidence_threshold": 0.8,
         "max_confidence_threshold": 0.9,
         "label_noise_share": 0.9,
@@ -656,6 +710,17 @@ def test_a_robot_measures_its_distance_in_the_declared_ranges_of_its_state() -> 
     beacon = load_scenario(BEACON + "beacon3.toml")
     first = RobotConfig(beacon, beacon.robot_ids[0], beacon.network_config())
     assert set(feature_widths(first)) == {None}
+    # mybeacon and the team counts n1..n3 are matched exactly; Task 2 matches nothing
+    assert exact_features(first) == (6, 7, 8, 9)
+    assert make_learner_factory(first)().exact_features == (6, 7, 8, 9)
+    assert exact_features(cfg) == ()
+
+
+def test_an_exact_feature_must_be_a_feature_of_the_robot() -> None:
+    data = tomllib.loads(Path(BEACON + "beacon3.toml").read_text())
+    data["robots"][0]["features"]["exact"] = ["mybeacon", "n4"]
+    with pytest.raises(ConfigError, match=r"robots\[0\]\.features\.exact: 'n4' is not a"):
+        scenario_from_dict(data)
 
 
 @SLOW
