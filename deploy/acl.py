@@ -181,7 +181,12 @@ def access_control(
             who,
             [
                 _rule(f"{who} publishes its own keys", "ingress", ["put"], own),
-                _rule(f"{who} token", "ingress", ["liveliness_token"], [k.robot_token(rid)]),
+                _rule(
+                    f"{who} token",
+                    "ingress",
+                    ["liveliness_token"],
+                    [k.robot_token(rid), k.relearning_token(rid)],
+                ),
                 _rule(
                     f"{who} answers request and demonstration queries",
                     "ingress",

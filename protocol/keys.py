@@ -96,6 +96,11 @@ class Keys:
         """Liveliness token of a robot process (presence)."""
         return f"{self.root}/robot/{check_id(rid, 'robot id')}"
 
+    def relearning_token(self, rid: str) -> str:
+        """Liveliness token a robot holds while the re-learn that includes its newest
+        demonstration runs; the world's clock waits for it (world.hold_for_relearn)."""
+        return self._robot(rid, "relearning")
+
     def _robot(self, rid: str, suffix: str) -> str:
         return f"{self.robot_token(rid)}/{suffix}"
 
@@ -201,6 +206,10 @@ class Keys:
     @property
     def all_robot_tokens(self) -> str:
         return f"{self.root}/robot/*"
+
+    @property
+    def all_relearning_tokens(self) -> str:
+        return f"{self.root}/robot/*/relearning"
 
     @property
     def all_hub_tokens(self) -> str:

@@ -119,6 +119,9 @@ class WorldSpec:
     snapshot_period: float = 0.2
     clock_period: float = 0.05
     wait_for_robots: bool = True
+    # faster than real time, the clock waits while a robot re-learns from a new
+    # demonstration (robot/<rid>/relearning), so results do not depend on the speed
+    hold_for_relearn: bool = True
 
     def __post_init__(self) -> None:
         _require(bool(self.kind), "kind", "must name a world")
@@ -126,6 +129,12 @@ class WorldSpec:
             v = getattr(self, name)
             _require(0 < v <= 10, name, f"must be in (0, 10] seconds, got {v!r}")
         object.__setattr__(self, "params", types.MappingProxyType(dict(self.params)))
+
+    def holds_for_relearn(self, speed: float) -> bool:
+        """Whether the clock waits for re-learns at this speed factor: only faster than
+        real time (at 1 a person teaches, and a re-learn ends before the action it
+        follows)."""
+        return self.hold_for_relearn and speed > 1
 
 
 def _names(names: tuple[str, ...], group: str) -> None:

@@ -134,6 +134,7 @@ class BackgroundLearner:
         self._processed = 0  # newest generation whose fit has finished, well or badly
         self._closed = False
         self.last_error: BaseException | None = None
+        self._on_fitted: Callable[[int], None] | None = None
         self._thread = threading.Thread(target=self._run, name="cba-relearn", daemon=True)
         self._thread.start()
 
@@ -193,6 +194,11 @@ class BackgroundLearner:
             self._processed = max(self._processed, self._issued)
             self._cond.notify_all()
 
+    def notify(self, on_fitted: Callable[[int], None] | None) -> None:
+        """Call ``on_fitted(generation)`` (on the learner's thread) whenever a fit ends,
+        well or badly, after its policy is installed."""
+        self._on_fitted = on_fitted
+
     def _install(self, generation: int, policy: Policy | None, error: BaseException | None) -> None:
         with self._cond:
             if policy is not None and generation > self._state[0]:
@@ -201,6 +207,8 @@ class BackgroundLearner:
                 self.last_error = error
             self._processed = max(self._processed, generation)
             self._cond.notify_all()
+        if self._on_fitted is not None:
+            self._on_fitted(generation)
 
     def _run(self) -> None:
         while True:

@@ -45,6 +45,7 @@ from protocol.messages import (
 from protocol.scenario import LearningSpec, RobotSpec, StopSpec
 from protocol.transport import Closeable, Transport
 from robot_agent.background import BackgroundLearner
+from robot_agent.hold import RelearnHold
 from robot_agent.policy import Decision, Reason
 from robot_agent.pooling import GroupPool
 from robot_agent.progress import LearningProgress, StartGate
@@ -97,9 +98,12 @@ class RobotAgent:
         learning: LearningSpec | None = None,
         predecessors: tuple[str, ...] = (),
         clock: SimClock | None = None,
+        hold_world: bool = False,
     ) -> None:
         """``clock`` guards the world's times (protocol.clock); the default, for in-memory
-        tests that step the world as fast as they can, bounds them by MAX_SIM_TIME only."""
+        tests that step the world as fast as they can, bounds them by MAX_SIM_TIME only.
+        ``hold_world``: hold the world's clock while re-learning from a new demonstration
+        (:class:`RelearnHold`)."""
         self.spec = spec
         self.rid = spec.id
         self.stop_spec = stop
@@ -153,6 +157,8 @@ class RobotAgent:
         self.n_moved_answers = 0  # answers stored but not executed: the state had moved
         self._awaited_policy = 0  # generation including the newest demonstration
         self._awaited_since = 0.0
+        self.hold = RelearnHold(transport, keys.relearning_token(self.rid), POLICY_WAIT, hold_world)
+        learner.notify(self.hold.installed)
         # what each key kind of this robot carries, who may send it, and who handles it
         self._own_keys: dict[KeyKind, tuple[type[Message], Any, Any]] = {
             KeyKind.OBS: (Observation, self._from_world, self._on_observation),
@@ -428,7 +434,15 @@ class RobotAgent:
         """
         if self.learner.generation >= self._awaited_policy:
             return True
+        self.hold.expire()
         return _time.monotonic() - self._awaited_since > POLICY_WAIT
+
+    def _await_policy(self) -> None:
+        """Re-learn on the data as it is now; decisions (and the world's clock, if held)
+        wait for that policy."""
+        self._awaited_policy = self.learner.submit(np.array(self.X), list(self.y))
+        self._awaited_since = _time.monotonic()
+        self.hold.hold(self._awaited_policy)
 
     def _on_action_done(self, env: Envelope) -> None:
         time, done = env.time, env.body
@@ -615,8 +629,7 @@ class RobotAgent:
                 self.n_demos += 1
             else:
                 self.n_corrections += 1
-            self._awaited_policy = self.learner.submit(np.array(self.X), list(self.y))
-            self._awaited_since = _time.monotonic()
+            self._await_policy()
             if self.pool is not None:
                 self.pool.publish(
                     self.pool.remember(demo.demo_id, demo.kind, demo.action, state, self.now)
@@ -700,8 +713,7 @@ class RobotAgent:
             log.info("robot %s: %s %s (edit %s)", self.rid, edit.op, edit.demo_id, edit.edit_id)
             self._load()
             if self.y:
-                self._awaited_policy = self.learner.submit(np.array(self.X), list(self.y))
-                self._awaited_since = _time.monotonic()
+                self._await_policy()
             else:
                 self.learner.clear()
             self.publish_status()
@@ -774,6 +786,7 @@ class RobotAgent:
         for h in self._handles:
             h.close()
         self._handles = []
+        self.hold.close()
 
 
 def _selector_int(selector: str, name: str) -> int:

@@ -194,6 +194,7 @@ def run(cfg: RobotConfig, stop: threading.Event | None = None) -> None:
                 learning=cfg.scenario.learning,
                 predecessors=cfg.scenario.predecessors(cfg.robot_id),
                 clock=SimClock(cfg.scenario.speed),
+                hold_world=cfg.scenario.world.holds_for_relearn(cfg.scenario.speed),
             )
             inbox = Inbox()
             handles = [transport.subscribe(k, inbox.push) for k in agent.subscriptions()]
@@ -216,6 +217,7 @@ def run(cfg: RobotConfig, stop: threading.Event | None = None) -> None:
                 item = inbox.get(timeout=0.1)
                 if item is not None:
                     agent.handle(*item)
+                agent.hold.expire()  # a held world sends nothing that would call it
             agent.close()
             for h in handles:
                 h.close()

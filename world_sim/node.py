@@ -46,6 +46,8 @@ log = logging.getLogger(__name__)
 OBS_TRUTH_KEPT = 64  # observations per robot whose ground truth is remembered
 CLOCK_SAVE_PERIOD = 1.0  # simulated seconds between saves of the clock (crash recovery)
 CLOCK_FILE = "world-clock.json"
+MAX_HOLD = 5.0  # wall seconds the clock waits for re-learns at a time (a robot gives up at 2)
+HOLD_POLL = 0.002  # wall seconds between looks at whether the re-learns are done
 
 
 class ClockFile:
@@ -124,10 +126,15 @@ class WorldNode:
             rid: OrderedDict() for rid in sc.robot_ids
         }
         self._next = {"clock": 0.0, "obs": 0.0, "snapshot": 0.0}
+        self.relearning: set[str] = set()  # robots holding the clock (robot/<rid>/relearning)
         self._handles = [
             transport.subscribe(self.keys.all_robots("act"), self.inbox.push),
             transport.watch_liveliness(self.keys.all_robot_tokens, self._on_liveliness),
         ]
+        if sc.world.holds_for_relearn(cfg.speed):
+            self._handles.append(
+                transport.watch_liveliness(self.keys.all_relearning_tokens, self._on_relearning)
+            )
 
     @property
     def time(self) -> float:
@@ -142,6 +149,10 @@ class WorldNode:
     def _on_liveliness(self, key: str, alive: bool) -> None:
         rid = key.rsplit("/", 1)[-1]
         (self.present.add if alive else self.present.discard)(rid)
+
+    def _on_relearning(self, key: str, alive: bool) -> None:
+        rid = key.rsplit("/", 2)[-2]
+        (self.relearning.add if alive else self.relearning.discard)(rid)
 
     def all_robots_present(self) -> bool:
         return set(self.cfg.scenario.robot_ids) <= self.present
@@ -240,6 +251,28 @@ class WorldNode:
             h.close()
 
 
+def wait_for_relearns(node: WorldNode, stop: threading.Event) -> float:
+    """Handle commands, without stepping, while a robot re-learns from a new
+    demonstration (at most MAX_HOLD wall seconds at a time); the wall seconds waited."""
+    if not node.relearning:
+        return 0.0
+    start = time.monotonic()
+    while node.relearning and not stop.is_set():
+        waited = time.monotonic() - start
+        if waited > MAX_HOLD:
+            log.warning(
+                "robots %s held the clock for %.0f s: going on",
+                ", ".join(sorted(node.relearning.copy())),
+                waited,
+            )
+            node.relearning.clear()
+            break
+        item = node.inbox.get(timeout=HOLD_POLL)
+        if item is not None:
+            node.handle(*item)
+    return time.monotonic() - start
+
+
 def run(cfg: WorldConfig, stop: threading.Event | None = None) -> None:
     """Run the world until ``stop`` or the scenario's max_sim_time."""
     stop = stop or threading.Event()
@@ -266,6 +299,8 @@ def run(cfg: WorldConfig, stop: threading.Event | None = None) -> None:
         dt = node.world.params.dt
         t0_real, t0_sim = time.monotonic(), node.world.time
         while not stop.is_set() and node.time < sc.stop.max_sim_time:
+            held = wait_for_relearns(node, stop)
+            t0_real += held  # the clock stood still: the pace resumes from here
             target = t0_real + (node.world.time + dt - t0_sim) / cfg.speed
             while True:  # handle commands as they arrive, until this step is due
                 remaining = target - time.monotonic()

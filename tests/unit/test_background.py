@@ -18,10 +18,14 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.linear_model import LogisticRegression
 
 from protocol.errors import LearnerError
+from protocol.keys import Keys
+from protocol.transport import MemoryBus, MemoryTransport
 from robot_agent.background import BackgroundLearner
 from robot_agent.fit_pool import POOL_ENV
+from robot_agent.hold import RelearnHold
 from robot_agent.learner import CBALearner
 from tests.fixtures.paths import BALLSORT
+from tests.fixtures.processes import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 TIMEOUT = 30.0
@@ -145,6 +149,40 @@ def test_requests_queued_during_a_fit_coalesce_to_the_newest(gate: str) -> None:
         assert len(made) == 2  # g1, then only g4
         assert bg.current.n_samples == 16
         assert bg.wait_for(g2, 0.0)  # superseded by a newer model: satisfied at once
+
+
+def test_the_world_is_held_from_a_demonstration_until_its_policy_is_in(gate: str) -> None:
+    """RelearnHold over the in-memory transport: the token is there from ``hold`` until
+    the fit of that generation (or a newer) ends; an older fit ending does not release."""
+    bus = MemoryBus()
+    key = Keys("s").relearning_token("A")
+    hold = RelearnHold(MemoryTransport(bus), key, limit=TIMEOUT)
+    with BackgroundLearner(lambda: CBALearner(GatedClassifier(gate), random_state=0)) as bg:
+        bg.notify(hold.installed)
+        g1 = bg.submit(*dataset(10))
+        assert STARTED[gate].wait(TIMEOUT)
+        hold.hold(bg.submit(*dataset(12)))  # a new demonstration while g1 runs
+        assert bus.tokens.get(key) == 1
+        STARTED[gate].clear()
+        GATES[gate].set()
+        assert bg.wait_for(g1 + 1, TIMEOUT)
+        assert not bus.tokens.get(key) and not hold.held
+
+
+def test_a_hold_gives_up_after_its_limit_and_a_disabled_one_never_holds() -> None:
+    bus = MemoryBus()
+    key = Keys("s").relearning_token("A")
+    hold = RelearnHold(MemoryTransport(bus), key, limit=0.05)
+    hold.hold(3)
+    hold.installed(2)  # an older fit
+    assert hold.held
+    hold.expire()  # too early
+    assert hold.held
+    assert wait_until(lambda: (hold.expire(), not hold.held)[1], TIMEOUT)
+    assert not bus.tokens.get(key)
+    off = RelearnHold(MemoryTransport(bus), key, limit=0.05, enabled=False)
+    off.hold(1)
+    assert not off.held and not bus.tokens.get(key)
 
 
 def test_failing_fit_keeps_old_model_and_records_the_error() -> None:
