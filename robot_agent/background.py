@@ -193,10 +193,14 @@ class BackgroundLearner:
             self._state = (self._issued, None)
             self._processed = max(self._processed, self._issued)
             self._cond.notify_all()
+            cleared = self._issued
+        if self._on_fitted is not None:  # nothing left to wait for
+            self._on_fitted(cleared)
 
     def notify(self, on_fitted: Callable[[int], None] | None) -> None:
-        """Call ``on_fitted(generation)`` (on the learner's thread) whenever a fit ends,
-        well or badly, after its policy is installed."""
+        """Call ``on_fitted(generation)`` whenever a fit ends, well or badly, after its
+        policy is installed (on the learner's thread), and when :meth:`clear` ends them
+        all (on the caller's)."""
         self._on_fitted = on_fitted
 
     def _install(self, generation: int, policy: Policy | None, error: BaseException | None) -> None:
