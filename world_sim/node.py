@@ -152,7 +152,8 @@ class WorldNode:
 
     def _on_relearning(self, key: str, alive: bool) -> None:
         rid = key.rsplit("/", 2)[-2]
-        (self.relearning.add if alive else self.relearning.discard)(rid)
+        if rid in self.cfg.scenario.robot_ids:  # nobody else holds this world's clock
+            (self.relearning.add if alive else self.relearning.discard)(rid)
 
     def all_robots_present(self) -> bool:
         return set(self.cfg.scenario.robot_ids) <= self.present
