@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from pathlib import Path
 
 import msgpack
@@ -23,11 +24,14 @@ from protocol.messages import (
     encode,
 )
 from protocol.scenario import load_scenario
-from protocol.transport import MemoryTransport
+from protocol.session import SessionConfig
+from protocol.transport import MemoryBus, MemoryTransport
 from teacher_hub.node import HubConfig, build_hub
 from teacher_hub.selection import PendingRequest, fifo, get_selection, random_choice
 from tests.fixtures.harness import memory_session, oracle_accuracy
 from tests.fixtures.paths import BALLSORT
+from tests.fixtures.processes import wait_until
+from world_sim.node import WorldConfig, WorldNode, wait_for_relearns
 from world_sim.tasks.ballsort.world import DEFAULT_RULES
 
 TASK3_SHARED = BALLSORT + "task3-shared.toml"
@@ -517,3 +521,38 @@ def test_requests_about_a_state_already_taught_alike_are_counted_as_hovering(tmp
         assert sum(r["hovering_requests"] for r in summary["robots"].values()) > 0
     finally:
         s.close()
+
+
+def test_only_the_scenarios_robots_hold_the_world_and_only_faster_than_real_time(tmp_path):
+    sc = load_scenario(Path(BALLSORT + "task1.toml"), data_dir=str(tmp_path))
+    net = SessionConfig(session=sc.session)
+    keys = Keys(sc.session)
+    bus = MemoryBus()
+    world = WorldNode(WorldConfig(sc, net, speed=20.0), MemoryTransport(bus))
+    still = WorldNode(WorldConfig(sc, net, speed=1.0), MemoryTransport(bus))
+    robot = MemoryTransport(bus)
+    try:
+        stray = robot.declare_token(keys.relearning_token("Z"))  # not a robot of task1
+        assert world.relearning == set()
+        token = robot.declare_token(keys.relearning_token("A"))
+        assert world.relearning == {"A"} and still.relearning == set()
+        waited: list[float] = []
+        waiter = threading.Thread(
+            target=lambda: waited.append(wait_for_relearns(world, threading.Event()))
+        )
+        waiter.start()
+        assert not wait_until(lambda: waited, 0.2)  # held: no step while A re-learns
+        token.close()
+        waiter.join(5)
+        assert waited and waited[0] >= 0.2
+        stop = threading.Event()
+        stop.set()  # a held world still stops when asked
+        token = robot.declare_token(keys.relearning_token("A"))
+        assert wait_for_relearns(world, stop) < 1.0
+        token.close()
+        stray.close()
+        assert world.relearning == set()
+        assert wait_for_relearns(world, threading.Event()) == 0.0
+    finally:
+        world.close()
+        still.close()
