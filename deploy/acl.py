@@ -17,7 +17,8 @@ The rules, per identity (``S`` is ``flexmlfd/<session>``):
 - every known client may subscribe (and watch liveliness) under ``S/**`` and receive
   what the others publish there;
 - ``robot-<rid>`` may publish only its own keys: ``S/robot/<rid>/{act,status,request,
-  ack,edit/ack,shared/*,comm/*}``, its liveliness token ``S/robot/<rid>``, and answer
+  ack,edit/ack,shared/*,comm/*}``, its liveliness tokens ``S/robot/<rid>`` and
+  ``S/robot/<rid>/relearning`` (the world's clock waits for it), and answer
   queries on ``S/robot/<rid>/request`` and ``S/robot/<rid>/demos`` — never ``demo`` or
   ``edit`` (a robot cannot teach itself or another, nor change what it was taught),
   ``obs`` or ``act/done`` (the world's), nor anything of another robot;
