@@ -99,10 +99,8 @@ def feature_widths(cfg: RobotConfig) -> tuple[float | None, ...]:
 def exact_features(cfg: RobotConfig) -> tuple[int, ...]:
     """State-vector indices of the features the distance gate matches exactly
     (``features.exact``; a teammate's ``<mate>.<f>`` is exact if ``f`` is)."""
-    spec = cfg.scenario.robot(cfg.robot_id)
-    f = spec.features
-    names = f.names(spec.team(cfg.scenario.robot_ids))
-    exact = set(f.exact)
+    exact = set(cfg.scenario.robot(cfg.robot_id).features.exact)
+    names = cfg.scenario.state_names(cfg.robot_id)
     return tuple(i for i, n in enumerate(names) if n in exact or n.rpartition(".")[2] in exact)
 
 
