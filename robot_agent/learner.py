@@ -19,7 +19,6 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 from scipy.special import expit, logsumexp
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
-from sklearn.model_selection import StratifiedKFold
 from sklearn.svm import SVC
 from sklearn.utils import check_random_state
 
@@ -34,8 +33,8 @@ from robot_agent.policy import (
     Reason,
     _gmm_posterior,
     _reordered_proba,
-    _svm_binary,
-    _svm_multiclass,
+    _svm_coupled,
+    couple_pairwise,
 )
 
 __all__ = [
@@ -97,16 +96,55 @@ def platt_sigmoid(
     return a, b
 
 
-class CalibratedSVC(ClassifierMixin, BaseEstimator):
-    """RBF SVC with Platt-calibrated probabilities, without the deprecated
-    ``SVC(probability=True)``: what ``CalibratedClassifierCV(SVC(), ensemble=False)``
-    computes, without its per-fold overhead.
+def _stratified_folds(
+    y_idx: NDArray[np.intp], n_classes: int, n_splits: int, rng: np.random.RandomState
+) -> NDArray[np.intp]:
+    """Fold id per point: each class shuffled and dealt round-robin across the folds.
 
-    The per-class sigmoids are fitted on out-of-fold decision values (stratified,
-    ``min(cv, smallest class)`` folds) and the SVC on all data: ``cv`` + 1 SVC fits.
-    While some action has a single example no stratified split exists, so the sigmoids
-    are fitted in-sample; Platt's prior-corrected targets, (n+1)/(n+2), keep such tiny
-    classes' probabilities modest, so the robot asks.
+    Unlike StratifiedKFold it accepts classes smaller than the number of folds (no
+    warning, no error); their points simply sit in fewer folds.
+    """
+    folds = np.empty(len(y_idx), dtype=np.intp)
+    dealt = 0
+    for c in range(n_classes):
+        members = rng.permutation(np.flatnonzero(y_idx == c))
+        folds[members] = (np.arange(len(members)) + dealt) % n_splits
+        dealt += len(members)
+    return folds
+
+
+def _pairs(n_classes: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The classes of each one-vs-one pair, in libsvm's order (0,1), (0,2), ..., (1,2), ..."""
+    first, second = np.triu_indices(n_classes, k=1)
+    return first.astype(np.intp), second.astype(np.intp)
+
+
+def _one_vs_one(svc: SVC, X: NDArray[np.float64]) -> NDArray[np.float64]:
+    """One-vs-one decision values, (n, pairs), positive for the pair's first class (as
+    libsvm's own; scikit-learn flips the sign of a binary SVC's)."""
+    dec = svc.decision_function(X)
+    return -dec.reshape(-1, 1) if len(svc.classes_) == 2 else dec
+
+
+class CalibratedSVC(ClassifierMixin, BaseEstimator):
+    """RBF SVC with libsvm's pairwise-coupled probabilities, without the deprecated
+    ``SVC(probability=True)``, and its out-of-fold probabilities as a by-product.
+
+    One Platt sigmoid per pair of classes, fitted on the out-of-fold one-vs-one decision
+    values of the pair's points, and the pairwise probabilities coupled into class
+    probabilities (:func:`~robot_agent.policy.couple_pairwise`), as libsvm does. The
+    folds are ``min(cv, n)`` stratified folds dealt round-robin (a class smaller than
+    the number of folds simply sits in fewer), and the SVC is fitted on all data:
+    ``cv`` + 1 SVC fits. A point whose fold's training part lacks one of a pair's classes
+    contributes its in-sample value (so a single example of an action is calibrated on
+    itself, and Platt's prior-corrected targets, (n+1)/(n+2), keep its probability
+    modest, so the robot asks).
+
+    ``oof_proba_`` holds each point's class probabilities from its fold's SVC through
+    the fitted sigmoids (classes absent from that fold's training part at 0): what
+    :class:`CBALearner` sets its thresholds from, without fitting the folds again.
+    Pairwise coupling was chosen over normalised one-vs-rest sigmoids by measurement
+    (docs/learner.md): with many actions the latter seldom exceed 0.9.
     """
 
     def __init__(
@@ -121,51 +159,78 @@ class CalibratedSVC(ClassifierMixin, BaseEstimator):
         self.cv = cv
         self.random_state = random_state
 
+    def _svc(self) -> SVC:
+        return SVC(C=self.C, gamma=self.gamma, decision_function_shape="ovo")
+
     def fit(self, X: ArrayLike, y: ArrayLike) -> CalibratedSVC:
-        """Fit the SVC and its calibration (needs at least two classes)."""
+        """Fit the SVC, its pairwise sigmoids and ``oof_proba_`` (needs two classes)."""
         X = np.asarray(X, dtype=np.float64)
         y = np.asarray(y)
-        self.classes_, y_idx, counts = np.unique(y, return_inverse=True, return_counts=True)
-        smallest = int(counts.min())
+        self.classes_, y_idx = np.unique(y, return_inverse=True)
+        k, n = len(self.classes_), len(y)
+        first, second = _pairs(k)
+        pair_of = {(int(i), int(j)): p for p, (i, j) in enumerate(zip(first, second, strict=True))}
         # fitted on class indices: the same model as on the labels, without the cost of
         # validating string targets in every fit
-        self.svc_ = SVC(C=self.C, gamma=self.gamma).fit(X, y_idx)
-        width = len(self.classes_) if len(self.classes_) > 2 else 1
-        if smallest >= 2:
-            splitter = StratifiedKFold(
-                n_splits=min(self.cv, smallest), shuffle=True, random_state=self.random_state
-            )
-            # cross_val_predict's folds, without its per-fold overhead (most of a small
-            # fit); every class is in every training part (folds <= smallest class)
-            decision = np.empty((len(y), width))
-            for train, test in splitter.split(X, y_idx):
-                fold = SVC(C=self.C, gamma=self.gamma).fit(X[train], y_idx[train])
-                decision[test] = fold.decision_function(X[test]).reshape(len(test), width)
+        self.svc_ = self._svc().fit(X, y_idx)
+        n_splits = min(self.cv, n)
+        folds = _stratified_folds(y_idx, k, n_splits, check_random_state(self.random_state))
+        fold_parts = [
+            (np.flatnonzero(folds == f), np.unique(y_idx[folds != f])) for f in range(n_splits)
+        ]
+        if all(len(present) == k for _, present in fold_parts):
+            decision = np.empty((n, len(first)))  # every value is replaced out of fold
         else:
-            decision = self.svc_.decision_function(X)
-        decision = decision.reshape(len(y), -1)  # binary: one column, the second class's
-        columns = range(len(self.classes_)) if decision.shape[1] > 1 else [1]
-        sigmoids = [platt_sigmoid(decision[:, i], y_idx == k) for i, k in enumerate(columns)]
-        self.slope_ = np.array([a for a, _ in sigmoids])
-        self.offset_ = np.array([b for _, b in sigmoids])
+            decision = _one_vs_one(self.svc_, X)  # in-sample where a pair is missing
+        for f, (test, present) in enumerate(fold_parts):
+            if len(present) < 2 or len(test) == 0:
+                continue
+            model = self._svc().fit(X[folds != f], y_idx[folds != f])
+            local_first, local_second = _pairs(len(present))
+            cols = [
+                pair_of[(int(present[i]), int(present[j]))]
+                for i, j in zip(local_first, local_second, strict=True)
+            ]
+            decision[np.ix_(test, cols)] = _one_vs_one(model, X[test])
+        self.slope_ = np.empty(len(first))
+        self.offset_ = np.empty(len(first))
+        for p, (i, j) in enumerate(zip(first, second, strict=True)):
+            rows = (y_idx == i) | (y_idx == j)
+            self.slope_[p], self.offset_[p] = platt_sigmoid(decision[rows, p], y_idx[rows] == i)
+        self.oof_proba_ = np.zeros((n, k))
+        for test, present in fold_parts:
+            if len(test) == 0:
+                continue
+            if len(present) == 1:
+                self.oof_proba_[test, present[0]] = 1.0  # as the learner with one action
+                continue
+            # coupled over the fold's classes: an absent class's pairs hold in-sample values
+            self.oof_proba_[np.ix_(test, present)] = self._coupled(decision[test], present)
         return self
 
-    def _calibrated(self, decision: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Class probabilities from decision values (columns: classes, or the second
-        class's alone when binary), normalised as CalibratedClassifierCV does."""
-        p = expit(-(self.slope_ * decision + self.offset_))
-        if p.shape[1] == 1:
-            return np.column_stack([1.0 - p[:, 0], p[:, 0]])
-        total = p.sum(axis=1, keepdims=True)
-        uniform = np.full_like(p, 1.0 / p.shape[1])
-        p = np.divide(p, total, out=uniform, where=total != 0)
-        p[(p > 1.0) & (p <= 1.0 + 1e-5)] = 1.0
-        return p
+    def _pairwise(self, decision: NDArray[np.float64]) -> NDArray[np.float64]:
+        """r[:, i, j] = P(i | i or j) from one-vs-one decision values (n, pairs)."""
+        k = len(self.classes_)
+        first, second = _pairs(k)
+        r = np.full((len(decision), k, k), 0.5)
+        pair = expit(-(self.slope_ * decision + self.offset_))
+        r[:, first, second] = pair
+        r[:, second, first] = 1.0 - pair
+        return r
+
+    def _coupled(
+        self, decision: NDArray[np.float64], among: NDArray[np.intp] | None = None
+    ) -> NDArray[np.float64]:
+        """Coupled class probabilities from decision values, over the classes ``among``
+        (all by default)."""
+        r = self._pairwise(decision)
+        if among is not None:
+            r = r[:, among[:, None], among[None, :]]
+        return couple_pairwise(r)
 
     def predict_proba(self, X: ArrayLike) -> NDArray[np.float64]:
-        """Calibrated class probabilities, columns in ``classes_`` order."""
-        decision = self.svc_.decision_function(np.asarray(X, dtype=np.float64))
-        return self._calibrated(decision.reshape(len(decision), -1))
+        """Coupled class probabilities, columns in ``classes_`` order."""
+        return self._coupled(_one_vs_one(self.svc_, np.asarray(X, dtype=np.float64)))
 
 
 class GaussianMixtureClassifier(ClassifierMixin, BaseEstimator):
@@ -222,33 +287,35 @@ class GaussianMixtureClassifier(ClassifierMixin, BaseEstimator):
 def _svm_fast_proba(clf: CalibratedSVC) -> Proba:
     """Single-row ``clf.predict_proba`` in plain numpy, without sklearn's per-call checks.
 
-    Re-derives libsvm's one-vs-one RBF decision values, sklearn's OvO→OvR transform and
-    the per-class sigmoids; equal to ``predict_proba`` up to float rounding (tested).
+    Re-derives libsvm's one-vs-one RBF decision values, the pairwise sigmoids and their
+    coupling; equal to ``predict_proba`` up to float rounding (tested).
     """
     svc = clf.svc_
     sv = np.ascontiguousarray(svc.support_vectors_)
     gamma = float(svc._gamma)
-    slope, offset = clf.slope_, clf.offset_
     n_classes = len(svc.classes_)
-    if n_classes == 2:
-        w = svc.dual_coef_[0].copy()
-        b = float(svc.intercept_[0])
-        return partial(_svm_binary, sv, gamma, w, b, float(slope[0]), float(offset[0]))
-
+    first, second = _pairs(n_classes)
     # W[p] holds, for pair p = (i, j), the coefficients of class i's and class j's SVs.
     starts = np.concatenate([[0], np.cumsum(svc.n_support_)])
-    pairs = [(i, j) for i in range(n_classes) for j in range(i + 1, n_classes)]
-    W = np.zeros((len(pairs), len(sv)))
-    signs = np.zeros((n_classes, len(pairs)))
-    wins_i = np.zeros((n_classes, len(pairs)))
-    for p, (i, j) in enumerate(pairs):
+    W = np.zeros((len(first), len(sv)))
+    for p, (i, j) in enumerate(zip(first, second, strict=True)):
         W[p, starts[i] : starts[i + 1]] = svc.dual_coef_[j - 1, starts[i] : starts[i + 1]]
         W[p, starts[j] : starts[j + 1]] = svc.dual_coef_[i, starts[j] : starts[j + 1]]
-        signs[i, p], signs[j, p] = 1.0, -1.0
-        wins_i[i, p] = 1.0
-    wins_j = np.abs(signs) - wins_i
     intercept = svc.intercept_.copy()
-    return partial(_svm_multiclass, sv, gamma, W, intercept, signs, wins_i, wins_j, slope, offset)
+    if n_classes == 2:  # scikit-learn stores a binary SVC's signs flipped (_one_vs_one)
+        W, intercept = -W, -intercept
+    return partial(
+        _svm_coupled,
+        sv,
+        gamma,
+        W,
+        intercept,
+        clf.slope_.copy(),
+        clf.offset_.copy(),
+        first,
+        second,
+        n_classes,
+    )
 
 
 def _gmm_fast_proba(clf: GaussianMixtureClassifier) -> Proba:
@@ -391,23 +458,6 @@ def boundary_thresholds(
     return thresholds, errors
 
 
-def _stratified_folds(
-    y_idx: NDArray[np.intp], n_classes: int, n_splits: int, rng: np.random.RandomState
-) -> NDArray[np.intp]:
-    """Fold id per point: each class shuffled and dealt round-robin across the folds.
-
-    Unlike StratifiedKFold it accepts classes smaller than the number of folds (no
-    warning, no error); their points simply sit in fewer folds.
-    """
-    folds = np.empty(len(y_idx), dtype=np.intp)
-    dealt = 0
-    for c in range(n_classes):
-        members = rng.permutation(np.flatnonzero(y_idx == c))
-        folds[members] = (np.arange(len(members)) + dealt) % n_splits
-        dealt += len(members)
-    return folds
-
-
 def _out_of_fold_proba(
     clf: Any,
     Xs: NDArray[np.float64],
@@ -462,7 +512,8 @@ class CBALearner(BaseEstimator):
       scaled by their spread or width would call near; the mean nearest-neighbour
       distance is then taken among states that share their exact values.
     - confidence: ``cv``-fold stratified out-of-fold probabilities (shuffled with
-      ``random_state``) of the same classifier; per boundary, the mean confidence of the
+      ``random_state``) of the same classifier (for ``"svm"``, those its calibration
+      computes anyway: ``cv`` + 1 SVC fits per re-learn); per boundary, the mean confidence of the
       points misclassified on it (see :func:`boundary_thresholds`). A boundary with no
       such point gets ``default_confidence_threshold`` = 0.7: above the 0.5 of a state
       midway between two actions and the ≈1/3 near a three-way boundary, below what a
@@ -727,12 +778,15 @@ class CBALearner(BaseEstimator):
         proba: Proba | None = None
         table: tuple[tuple[float, ...], ...] = ()
         if len(classes) >= 2:
-            rng = check_random_state(self.random_state)
             try:
-                self.oof_proba_ = _out_of_fold_proba(
-                    estimator, Xs, y_idx, classes, min(self.cv, n), rng
-                )
-                self.classifier_ = clone(estimator).fit(Xs, classes[y_idx])
+                self.classifier_ = estimator.fit(Xs, classes[y_idx])
+                if isinstance(self.classifier_, CalibratedSVC):  # its calibration's folds
+                    self.oof_proba_ = self.classifier_.oof_proba_
+                else:
+                    rng = check_random_state(self.random_state)
+                    self.oof_proba_ = _out_of_fold_proba(
+                        estimator, Xs, y_idx, classes, min(self.cv, n), rng
+                    )
             except Exception as exc:  # a user-supplied classifier may fail in any way
                 raise LearnerError(f"classifier failed to fit: {exc}") from exc
             self.confidence_thresholds_, self.boundary_errors_ = boundary_thresholds(

@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from protocol.errors import LearnerError
 
-__all__ = ["Decision", "NearestIndex", "Policy", "Reason"]
+__all__ = ["Decision", "NearestIndex", "Policy", "Reason", "couple_pairwise"]
 
 Proba = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 
@@ -117,42 +117,63 @@ class Decision:
         return self.reason is Reason.CONFIDENT
 
 
-def _svm_binary(
-    sv: NDArray[np.float64],
-    gamma: float,
-    w: NDArray[np.float64],
-    b: float,
-    slope: float,
-    offset: float,
-    xs: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
-    p1 = _expit(-(slope * (w @ k + b) + offset))
-    return np.array([1.0 - p1, p1])
+#: Pairwise probabilities are clipped to [PAIR_EPS, 1 - PAIR_EPS] before coupling, as
+#: libsvm does: the coupling's linear system is then never singular.
+PAIR_EPS = 1e-7
 
 
-def _svm_multiclass(
+def couple_pairwise(r: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Class probabilities from pairwise ones (Wu, Lin and Weng, 2004, method 2; what
+    libsvm's ``SVC(probability=True)`` computes).
+
+    Parameters
+    ----------
+    r : ndarray of shape (m, k, k)
+        ``r[:, i, j]`` = P(class i | class i or j, x), with ``r[:, j, i] = 1 - r[:, i, j]``;
+        the diagonal is ignored.
+
+    Returns
+    -------
+    ndarray of shape (m, k)
+        The p minimising sum over i, j != i of (r_ji p_i - r_ij p_j)^2 with sum(p) = 1,
+        solved directly (libsvm iterates to a tolerance); a consistent r (r_ij =
+        p_i / (p_i + p_j)) gives p back exactly.
+    """
+    m, k, _ = r.shape
+    r = np.clip(r, PAIR_EPS, 1.0 - PAIR_EPS)
+    rt = np.swapaxes(r, 1, 2)  # rt[:, i, j] = r_ji
+    off = ~np.eye(k, dtype=bool)
+    q = -rt * r
+    q[:, np.arange(k), np.arange(k)] = np.where(off, rt * rt, 0.0).sum(axis=2)
+    system = np.ones((m, k + 1, k + 1))
+    system[:, :k, :k] = q
+    system[:, k, k] = 0.0
+    rhs = np.zeros((m, k + 1, 1))
+    rhs[:, k, 0] = 1.0
+    p = np.linalg.solve(system, rhs)[:, :k, 0]
+    p = np.clip(p, 0.0, None)  # rounding only: the solution is non-negative (ibid.)
+    return p / p.sum(axis=1, keepdims=True)
+
+
+def _svm_coupled(
     sv: NDArray[np.float64],
     gamma: float,
     W: NDArray[np.float64],
     intercept: NDArray[np.float64],
-    signs: NDArray[np.float64],
-    wins_i: NDArray[np.float64],
-    wins_j: NDArray[np.float64],
     slope: NDArray[np.float64],
     offset: NDArray[np.float64],
+    first: NDArray[np.intp],
+    second: NDArray[np.intp],
+    n_classes: int,
     xs: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
-    dec = W @ k + intercept  # one-vs-one decision values, libsvm's pair order
-    total = signs @ dec
-    votes = wins_i @ (dec >= 0) + wins_j @ (dec < 0)
-    ovr = votes + total / (3 * (np.abs(total) + 1))  # sklearn's _ovr_decision_function
-    p = _expit(-(slope * ovr + offset))
-    s = p.sum()
-    p = p / s if s != 0 else np.full(len(p), 1.0 / len(p))
-    p[(p > 1.0) & (p <= 1.0 + 1e-5)] = 1.0
-    return p
+    dec = W @ k + intercept  # one-vs-one decision values, libsvm's pair order, > 0: first
+    r = np.empty((1, n_classes, n_classes))
+    pair = _expit(-(slope * dec + offset))
+    r[0, first, second] = pair
+    r[0, second, first] = 1.0 - pair
+    return couple_pairwise(r)[0]
 
 
 def _gmm_posterior(

@@ -31,6 +31,7 @@ from robot_agent.learner import (
     platt_sigmoid,
 )
 from robot_agent.node import RobotConfig, exact_features, feature_widths, make_learner_factory
+from robot_agent.policy import couple_pairwise
 from tests.fixtures.paths import BALLSORT, BEACON
 
 CLASSIFIERS = ["svm", "gmm"]
@@ -723,27 +724,58 @@ def test_an_exact_feature_must_be_a_feature_of_the_robot() -> None:
         scenario_from_dict(data)
 
 
-@SLOW
-@given(n_classes=st.integers(2, 4), seed=st.integers(0, 2**16), per=st.sampled_from([3, 12]))
-def test_calibrated_svc_predicts_as_sklearns_calibrated_classifier(
-    n_classes: int, seed: int, per: int
+@given(
+    p=st.lists(st.floats(0.01, 1.0), min_size=2, max_size=8).map(lambda w: np.array(w) / np.sum(w))
+)
+def test_pairwise_coupling_gives_back_the_probabilities_a_consistent_r_comes_from(
+    p: NDArray[np.float64],
 ) -> None:
-    """The SVC and Platt sigmoids of ``CalibratedClassifierCV(SVC(), ensemble=False)``
-    with the same folds, to the Platt fit's tolerance."""
-    from sklearn.calibration import CalibratedClassifierCV
-    from sklearn.model_selection import StratifiedKFold
+    r = p[:, None] / (p[:, None] + p[None, :])
+    np.testing.assert_allclose(couple_pairwise(r[None])[0], p, atol=1e-9)
+
+
+@pytest.mark.parametrize("n_classes", [2, 3, 6])
+def test_coupling_libsvms_own_sigmoids_gives_svc_probability_true(n_classes: int) -> None:
+    """The coupling is libsvm's (its iteration stops at a tolerance of 0.005 / k)."""
+    import warnings
+
     from sklearn.svm import SVC
 
-    rng = np.random.default_rng(seed)
-    X, y = clusters(rng.uniform(-3, 3, (n_classes, 3)), per=per, noise=1.0, seed=seed)
-    ours = CalibratedSVC(cv=5, random_state=seed).fit(X, y)
-    folds = StratifiedKFold(min(5, per), shuffle=True, random_state=seed)
-    theirs = CalibratedClassifierCV(SVC(), ensemble=False, cv=folds).fit(X, y)
-    queries = np.vstack([X, rng.normal(0, 4, (20, 3))])
-    np.testing.assert_allclose(
-        ours.predict_proba(queries), theirs.predict_proba(queries), atol=1e-5
-    )
-    assert list(ours.classes_) == list(theirs.classes_)
+    rng = np.random.default_rng(n_classes)
+    X = rng.normal(size=(240, 3))
+    y = np.digitize(X[:, 0] + 0.5 * rng.normal(size=240), np.linspace(-1, 1, n_classes - 1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # probability=True is deprecated
+        libsvm = SVC(probability=True, decision_function_shape="ovo", random_state=0).fit(X, y)
+        ours = CalibratedSVC(random_state=0).fit(X, y)
+        ours.svc_, ours.slope_, ours.offset_ = libsvm, libsvm.probA_, libsvm.probB_
+    np.testing.assert_allclose(ours.predict_proba(X), libsvm.predict_proba(X), atol=0.01)
+
+
+def test_out_of_fold_probabilities_come_from_svcs_that_never_saw_the_point() -> None:
+    """A clean cluster with one point labelled otherwise: out of fold, that point is
+    predicted as its cluster (an error that sets a threshold); in sample it is not."""
+    X, y = clusters(np.array([[0.0, 0], [6, 6]]), per=20, noise=0.7, seed=3)
+    y = list(y)
+    y[0] = "a1"  # inside a0's cluster
+    clf = CalibratedSVC(C=1000.0, cv=5, random_state=0).fit(X, y)
+    assert clf.oof_proba_.shape == (40, 2)
+    np.testing.assert_allclose(clf.oof_proba_.sum(axis=1), 1.0)
+    assert clf.oof_proba_[0].argmax() == 0  # a0: the fold's SVC had no "a1" here
+    assert clf.predict_proba(X[:1])[0].argmax() == 1  # C = 1000 fits the point itself
+    learner = CBALearner("svm", C=1000.0, label_noise_share=None, random_state=0).fit(X, y)
+    np.testing.assert_array_equal(learner.oof_proba_, learner.classifier_.oof_proba_)
+    assert learner.boundary_errors_[("a0", "a1")] >= 1
+
+
+def test_a_class_missing_from_a_folds_training_part_gets_probability_zero_there() -> None:
+    X, y = clusters(np.array([[0.0, 0], [6, 0], [0, 6]]), per=10, noise=0.5, seed=4)
+    X, y = X[:21], list(y[:21])  # a2 has a single example: one fold's training lacks it
+    clf = CalibratedSVC(cv=5, random_state=0).fit(X, y)
+    lone = y.index("a2")
+    assert clf.oof_proba_[lone, 2] == 0.0
+    np.testing.assert_allclose(clf.oof_proba_.sum(axis=1), 1.0)
+    assert 0.0 < clf.predict_proba(X[lone : lone + 1])[0, 2] < 0.9  # calibrated in sample
 
 
 @pytest.mark.parametrize("n", [2, 10, 1000])
