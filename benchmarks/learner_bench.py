@@ -2,7 +2,8 @@
 
 Run ``python benchmarks/learner_bench.py`` (``--quick`` for a short run). Prints rich
 tables and writes benchmarks/results/learner.json. Targets: ``decide`` p99 < 1 ms at
-1000 points; 100 Hz tick lateness p99 < 5 ms while a re-learn runs in the background.
+1000 points; 100 Hz tick lateness p99 < 5 ms while a re-learn runs in the background
+(up to 20,000 demonstrations); a whole re-learn within 2x ``SVC(probability=True).fit``.
 """
 
 from __future__ import annotations
@@ -328,6 +329,8 @@ def main() -> None:
     jitter_runs = [
         jitter(n, kind, blocks, block_ticks, fit_in) for n, kind in configs for fit_in in FIT_MODES
     ]
+    if not args.quick:  # the largest re-learn, with the robot's default (a worker process)
+        jitter_runs.append(jitter(relearn_sizes[-1], "svm", blocks, block_ticks, "process"))
     load_after = os.getloadavg()[0]
     jt = Table(
         title=f"100 Hz control loop: tick lateness, idle vs re-learning in alternating blocks"
