@@ -24,11 +24,15 @@ The rules, per identity (``S`` is ``flexmlfd/<session>``):
   ``obs`` or ``act/done`` (the world's), nor anything of another robot;
 - ``hub-<hid>`` may publish demonstrations and corrections (``S/robot/<rid>/demo`` for
   the scenario's robots), forget and relabel them (``S/robot/<rid>/edit``), its teacher
-  telemetry ``S/hub/<hid>/teacher`` and token ``S/hub/<hid>``, and query
+  telemetry ``S/hub/<hid>/teacher``, its offers to attached teachers
+  ``S/hub/<hid>/offer/*`` and token ``S/hub/<hid>``, and query
   ``S/robot/*/request`` and ``S/robot/*/demos`` (``flexmlfd demos`` uses this identity);
 - ``world`` may publish ``S/robot/<rid>/obs``, ``S/robot/<rid>/act/done``,
   ``S/world/clock``, ``S/world/snapshot``, the simulator-only ``S/sim/truth`` and
   ``S/sim/robot/<id>/act_truth``, and its token ``S/world/alive``;
+- ``teacher-<name>`` (a teacher attached over the network, ``--teacher NAME``) may
+  publish only its replies ``S/teacher/<name>/reply`` and hold its token
+  ``S/teacher/<name>``: it teaches through the hub, never a robot directly;
 - ``viewer`` publishes nothing; it may query ``S/robot/*/request`` and hold a token
   ``S/viewer/<id>`` (its presence, for ``flexmlfd list``);
 - the other routers of a mesh (``--router``) are trusted: they forward their own
@@ -78,18 +82,24 @@ def hub_identity(hid: str) -> str:
     return f"hub-{check_id(hid, 'hub id')}"
 
 
+def teacher_identity(name: str) -> str:
+    return f"teacher-{check_id(name, 'teacher name')}"
+
+
 WORLD = "world"
 VIEWER = "viewer"
 
 
 @dataclass(frozen=True)
 class Fleet:
-    """Who is in a session: its name, robot ids, hub ids and router names."""
+    """Who is in a session: its name, robot ids, hub ids, the names of teachers attached
+    over the network, and router names."""
 
     session: str
     robot_ids: tuple[str, ...]
     hub_ids: tuple[str, ...] = ("hub",)
     routers: tuple[str, ...] = ("router",)
+    teachers: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         try:
@@ -100,6 +110,8 @@ class Fleet:
                 check_id(hid, "hub id")
             for name in self.routers:
                 check_id(name, "router name")
+            for name in self.teachers:
+                check_id(name, "teacher name")
         except FlexmlfdError as exc:
             raise ConfigError("fleet", str(exc)) from None
         if not self.robot_ids:
@@ -118,6 +130,7 @@ class Fleet:
         return (
             *(robot_identity(r) for r in self.robot_ids),
             *(hub_identity(h) for h in self.hub_ids),
+            *(teacher_identity(t) for t in self.teachers),
             WORLD,
             VIEWER,
         )
@@ -206,9 +219,18 @@ def access_control(
                     f"{who} publishes demonstrations, corrections and edits",
                     "ingress",
                     ["put"],
-                    [*demos, k.teacher(hid)],
+                    [*demos, k.teacher(hid), f"{k.hub_token(hid)}/offer/*"],
                 ),
                 _rule(f"{who} token", "ingress", ["liveliness_token"], [k.hub_token(hid)]),
+            ],
+        )
+    for name in fleet.teachers:
+        who = teacher_identity(name)
+        grant(
+            who,
+            [
+                _rule(f"{who} replies to offers", "ingress", ["put"], [k.teacher_reply(name)]),
+                _rule(f"{who} token", "ingress", ["liveliness_token"], [k.teacher_token(name)]),
             ],
         )
     world_keys = [key for rid in fleet.robot_ids for key in (k.obs(rid), k.act_done(rid))]
@@ -426,11 +448,12 @@ def fleet_from_scenario(
     session: str | None = None,
     hub_ids: Sequence[str] = ("hub",),
     routers: Sequence[str] = ("router",),
+    teachers: Sequence[str] = (),
 ) -> Fleet:
     from protocol.scenario import load_scenario
 
     sc = load_scenario(scenario, session=session)
-    return Fleet(sc.session, sc.robot_ids, tuple(hub_ids), tuple(routers))
+    return Fleet(sc.session, sc.robot_ids, tuple(hub_ids), tuple(routers), tuple(teachers))
 
 
 # -- command line ------------------------------------------------------------------------------
@@ -450,6 +473,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--hub", action="append", default=[], metavar="ID", help="hub id (repeatable; default hub)"
     )
     p.add_argument(
+        "--teacher",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="name of a teacher attached over the network (repeatable; flexmlfd teacher)",
+    )
+    p.add_argument(
         "--router",
         action="append",
         default=[],
@@ -467,6 +497,7 @@ def run_cli(args: argparse.Namespace) -> int:
         session=args.session,
         hub_ids=args.hub or ("hub",),
         routers=args.router or ("router",),
+        teachers=args.teacher,
     )
     if args.names:
         print(" ".join(fleet.clients))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
 import math
 import os
@@ -184,6 +185,17 @@ def cmd_hub(args: argparse.Namespace) -> int:
     summary = (run_tui if with_ui else run_headless)(cfg, stop_on_signals())
     if not args.quiet:
         print_summary(summary)
+    return 0
+
+
+def cmd_teacher(args: argparse.Namespace) -> int:
+    from teacher_hub.client import TeacherClientConfig, run
+
+    sc = scenario_from_args(args)
+    setup_logging(f"teacher-{args.name}", args.log_level)
+    cfg = TeacherClientConfig(sc, _network(args, sc), args.name, seed=args.teacher_seed)
+    summary = run(cfg, stop_on_signals())
+    print(json.dumps(summary))
     return 0
 
 
@@ -438,6 +450,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_session_arguments(p, with_session=False)
     p.set_defaults(func=cmd_hub)
+
+    p = sub.add_parser(
+        "teacher", help="attach a scripted teacher (fast or human-like) to a session's hub"
+    )
+    _scenario_arguments(p)
+    p.add_argument("--name", required=True, help="the teacher's name, unique in the session")
+    p.add_argument(
+        "--teacher-seed", type=int, default=0, help="seed of its reaction times and mistakes"
+    )
+    add_session_arguments(p, with_session=False)
+    p.set_defaults(func=cmd_teacher)
 
     p = sub.add_parser("up", help="start a whole run (router, world, robots, hub) and supervise it")
     _scenario_arguments(p)

@@ -45,6 +45,9 @@ class KeyKind(StrEnum):
     HUB_TOKEN = "hub"
     VIEWER_TOKEN = "viewer"
     TEACHER = "teacher"
+    OFFER = "hub/offer"
+    TEACHER_TOKEN = "teacher/token"
+    TEACHER_REPLY = "teacher/reply"
     WORLD_TOKEN = "world/alive"
     CLOCK = "world/clock"
     SNAPSHOT = "world/snapshot"
@@ -157,6 +160,30 @@ class Keys:
         """Teacher telemetry of a hub: queue, who is served, load."""
         return f"{self.hub_token(hid)}/teacher"
 
+    def offer(self, hid: str, name: str) -> str:
+        """Requests a hub offers to one attached teacher, and how each offer ended."""
+        return f"{self.hub_token(hid)}/offer/{check_id(name, 'teacher name')}"
+
+    def all_offers(self, name: str) -> str:
+        """Offers to one teacher from any hub of the session."""
+        return f"{self.root}/hub/*/offer/{check_id(name, 'teacher name')}"
+
+    def teacher_token(self, name: str) -> str:
+        """Liveliness token of a teacher attached to the hub over the network."""
+        return f"{self.root}/teacher/{check_id(name, 'teacher name')}"
+
+    def teacher_reply(self, name: str) -> str:
+        """A teacher's answers, passes and corrections (teacher → hub)."""
+        return f"{self.teacher_token(name)}/reply"
+
+    @property
+    def all_teacher_tokens(self) -> str:
+        return f"{self.root}/teacher/*"
+
+    @property
+    def all_teacher_replies(self) -> str:
+        return f"{self.root}/teacher/*/reply"
+
     def viewer_token(self, vid: str) -> str:
         """Liveliness token of a viewer bridge (presence; ``flexmlfd list`` shows it)."""
         return f"{self.root}/viewer/{check_id(vid, 'viewer id')}"
@@ -255,6 +282,14 @@ def _parse(session: str, key: str) -> ParsedKey:
             return ParsedKey(KeyKind.HUB_TOKEN, hid)
         if rest[1:] == ("teacher",):
             return ParsedKey(KeyKind.TEACHER, hid)
+        if len(rest) == 3 and rest[1] == "offer":
+            return ParsedKey(KeyKind.OFFER, hid, check_id(rest[2], "teacher name"))
+    elif head == "teacher" and rest:
+        name = check_id(rest[0], "teacher name")
+        if len(rest) == 1:
+            return ParsedKey(KeyKind.TEACHER_TOKEN, name)
+        if rest[1:] == ("reply",):
+            return ParsedKey(KeyKind.TEACHER_REPLY, name)
     elif head == "viewer" and len(rest) == 1:
         return ParsedKey(KeyKind.VIEWER_TOKEN, check_id(rest[0], "viewer id"))
     elif head == "world" and rest in (("clock",), ("snapshot",), ("alive",)):

@@ -39,8 +39,9 @@ from protocol.errors import ProtocolError
 from protocol.validation import JSON, Invalid, Limits, check
 
 # 4: answers name the state judged (seen_at); forget and relabel. 5: a request says
-# whether the robot's stored labels around its state agree (hovering)
-PROTOCOL_VERSION = 5
+# whether the robot's stored labels around its state agree (hovering). 6: teachers attach
+# to the hub over the network (Offer, OfferClosed, TeacherReply)
+PROTOCOL_VERSION = 6
 MAX_PAYLOAD_BYTES = 1 << 20
 MAX_STR = 256
 MAX_ITEMS = 4096
@@ -719,6 +720,54 @@ class TeacherStatus(Message):
     demos: int
     corrections: int
     phase: Str
+
+
+class Offer(Message):
+    """Hub → one attached teacher: a robot's open request, offered to this teacher alone
+    until it answers, passes, leaves or lets ``expires_at`` (sim time) pass.
+
+    The request's own fields as the robot sent them (Request), and ``queue``: how many
+    other requests wait for a teacher now."""
+
+    TYPE: ClassVar[str] = "offer"
+    robot_id: Str
+    request_id: int
+    reason: Str
+    features: Strs
+    state: Floats
+    actions: Strs
+    proposed: Str
+    confidence: Float
+    opened_at: Float
+    expires_at: Float
+    queue: int
+
+
+class OfferClosed(Message):
+    """Hub → the teacher an offer was made to: it ended. ``outcome`` is "answered" (the
+    answer went to the robot), "passed", "withdrawn" (the robot closed it or left),
+    "expired", or "refused" (a reply the hub did not take; ``reason`` says why)."""
+
+    TYPE: ClassVar[str] = "offer_closed"
+    robot_id: Str
+    request_id: int
+    outcome: Str
+    reason: Str
+
+
+class TeacherReply(Message):
+    """Teacher → hub: ``kind`` "answer" (``action`` for request ``request_id`` of
+    ``robot_id``, about the state at sim time ``seen_at``, -1: now), "pass" (give the
+    request back) or "correct" (``action`` is right for autonomous decision
+    ``decision_id``). The envelope's sender is the teacher's name."""
+
+    TYPE: ClassVar[str] = "teacher_reply"
+    kind: Str
+    robot_id: Str
+    request_id: int
+    decision_id: int
+    action: Str
+    seen_at: Float = -1.0
 
 
 _FAST.update((cls, _Fast(cls)) for cls in _REGISTRY.values())

@@ -480,6 +480,8 @@ class TeacherSpec:
     queue_slowdown: float | None = None  # reaction time x (1 + this x (queue length - 1))
     look: str | None = None  # "start": reads the state when it starts; "answer": as it sends
     corrections: bool = True
+    # sim seconds a teacher attached over the network may hold an offered request
+    offer_timeout: float = 60.0
 
     def __post_init__(self) -> None:
         _require(self.kind in ("scripted",), "kind", f"must be scripted, got {self.kind!r}")
@@ -515,6 +517,7 @@ class TeacherSpec:
         _require(
             self.look in ("start", "answer"), "look", f"must be start or answer, got {self.look!r}"
         )
+        _require(self.offer_timeout > 0, "offer_timeout", f"must be > 0, got {self.offer_timeout}")
 
 
 #: The scripted teacher's models: the defaults of the teacher fields left unset.

@@ -1,6 +1,8 @@
-"""The teacher hub: robots, the queue of pending requests, routing one teacher's answers
-and corrections, and the teacher's metrics. Frontends (scripted, terminal UI) drive it
-through the same small API (``queue``, ``select``, ``demonstrate``, ``correct``).
+"""The teacher hub: robots, the queue of pending requests, routing the teachers' answers
+and corrections, and the teachers' metrics. The hub's own frontend (scripted, terminal UI,
+function) drives it through a small API (``queue``, ``select``, ``demonstrate``,
+``correct``); teachers attached over the network get requests offered to them one at a
+time (teacher_hub.seats), and every request is answered at most once.
 Judging, the learning phases and the run's result are an observer fed the same events
 (teacher_hub.evaluation)."""
 
@@ -28,8 +30,11 @@ from protocol.messages import (
     EditAck,
     GroundTruth,
     Message,
+    Offer,
+    OfferClosed,
     Request,
     Status,
+    TeacherReply,
     TeacherStatus,
     WorldSnapshot,
     clip,
@@ -39,6 +44,7 @@ from protocol.transport import Closeable, Transport
 from teacher_hub.evaluation import Evaluation
 from teacher_hub.oracles import Oracle
 from teacher_hub.repair import EditTracker, new_edit
+from teacher_hub.seats import LOCAL, MAX_TEACHERS, Offered, TeacherSeat
 from teacher_hub.selection import PendingRequest, Selection
 from teacher_hub.views import Phase, RobotView
 
@@ -105,6 +111,10 @@ class HubCore:
         # the robot's proposal, whether the teacher knew it wrong (scripted mistakes)
         self._answer_notes: dict[str, tuple[str, bool, bool]] = {}
         self.edits = EditTracker(self.out, self.keys)
+        # the teachers: the hub's own frontend (LOCAL) and those attached over the network;
+        # ``offered`` says which seat holds each robot's request (at most one)
+        self.seats: dict[str, TeacherSeat] = {LOCAL: TeacherSeat(LOCAL, scenario.teacher.kind)}
+        self.offered: dict[str, str] = {}
         self._demo_seq = itertools.count(1)
         self._demo_prefix = f"{hub_id}-{uuid.uuid4().hex[:8]}"
         # metrics
@@ -141,6 +151,7 @@ class HubCore:
     def subscriptions(self) -> list[str]:
         k = self.keys
         return [k.all_robots(s) for s in ("request", "status", "act/done", "ack", "edit/ack")] + [
+            k.all_teacher_replies,
             k.clock,
             k.snapshot,
             k.ground_truth,
@@ -151,6 +162,7 @@ class HubCore:
         self._handles = [
             self.transport.declare_token(self.keys.hub_token(self.hub_id)),
             self.transport.watch_liveliness(self.keys.all_robot_tokens, on_liveliness),
+            self.transport.watch_liveliness(self.keys.all_teacher_tokens, on_liveliness),
         ]
 
     def recover_requests(self, robot_id: str | None = None, timeout: float = 2.0) -> int:
@@ -168,9 +180,15 @@ class HubCore:
 
     # -- inputs -----------------------------------------------------------------------------
     def on_liveliness(self, key: str, alive: bool) -> bool:
-        """Returns True when a robot came online (the caller then recovers its requests)."""
+        """A robot's or an attached teacher's presence changed. Returns True when a robot
+        came online (the caller then recovers its requests)."""
         parsed = self.rejections.parse(self.keys, key)
         if parsed is None:
+            return False
+        if parsed.kind is KeyKind.TEACHER_TOKEN:
+            self._on_teacher_presence(key, parsed.owner, alive)
+            return False
+        if parsed.kind is not KeyKind.ROBOT_TOKEN:
             return False
         view = self.robots.get(parsed.owner)
         if view is None:
@@ -216,6 +234,17 @@ class HubCore:
             elif env is not None:
                 self.rejections.reject(key, f"sender {env.sender!r} may not send ground truth")
             return
+        if kind is KeyKind.TEACHER_REPLY:
+            env = self.rejections.decode(key, payload, TeacherReply)
+            if env is None:
+                return
+            if env.sender != parsed.owner:
+                self.rejections.reject(
+                    key, f"sender {env.sender!r} may not speak for {parsed.owner}"
+                )
+                return
+            self._on_teacher_reply(key, parsed.owner, env.body)  # type: ignore[arg-type]
+            return
         view = self.robots.get(parsed.owner)
         if view is None:
             self.rejections.reject(key, f"robot {parsed.owner!r} is not in the scenario")
@@ -256,8 +285,10 @@ class HubCore:
         self.episode = clock.episode
         self.evaluation.on_clock(self.now, clock.episode)
         self.edits.resend_due()
+        self._expire_offers()
         if self.teacher is not None and self.phase != Phase.DONE:
             self.teacher.tick(self)
+        self._offer_to_free_seats()
         if self.now >= self._next_teacher_status or (
             self._teacher_status_stale
             and _time.monotonic() - self._teacher_status_wall >= TEACHER_STATUS_MIN_GAP
@@ -286,6 +317,7 @@ class HubCore:
                     view.demos + view.corrections,
                 ),
             )
+            self._offer_to_free_seats()
         elif current is not None and current.request_id == req.request_id:
             self._remove_pending(rid)
             if self.teacher is not None:
@@ -358,11 +390,24 @@ class HubCore:
         self.max_queue = max(self.max_queue, len(self.pending))
         self._queue_changed()
 
-    def _remove_pending(self, rid: str) -> PendingRequest | None:
+    def _remove_pending(self, rid: str, answered_by: str = "") -> PendingRequest | None:
+        """The robot's request leaves the queue: answered by seat ``answered_by``, else
+        withdrawn (the robot closed it or left). A teacher it was offered to is told."""
         self._account_queue()
         req = self.pending.pop(rid, None)
         if req is not None:  # answered or withdrawn: the robot stood idle meanwhile
             self.robots[rid].waiting_time += max(0.0, self.now - req.opened_at)
+            for seat in self.seats.values():
+                seat.passed.discard((rid, req.request_id))
+        holder = self.offered.pop(rid, None)
+        if holder is not None and holder != LOCAL and req is not None:
+            seat = self.seats[holder]
+            if holder == answered_by:
+                seat.answered(self.now)
+                self._close_offer(holder, req.robot_id, req.request_id, "answered", "")
+            else:
+                seat.close_offer(self.now)
+                self._close_offer(holder, req.robot_id, req.request_id, "withdrawn", "")
         self.robots[rid].request = None
         self._queue_changed()
         return req
@@ -375,9 +420,169 @@ class HubCore:
     def queue(self) -> list[PendingRequest]:
         return sorted(self.pending.values(), key=lambda r: (r.opened_at, r.robot_id))
 
+    @property
+    def queue_length(self) -> int:
+        """Requests waiting for a teacher, held ones included."""
+        return len(self.pending)
+
+    @property
+    def local_queue(self) -> list[PendingRequest]:
+        """The requests the hub's own frontend may answer: those not offered to a
+        teacher attached over the network."""
+        return [r for r in self.queue if self.offered.get(r.robot_id, LOCAL) == LOCAL]
+
     def select(self) -> PendingRequest | None:
-        q = self.queue
-        return self.selection(q, self.rng) if q else None
+        """The request the hub's own frontend serves next (the selection function over
+        ``local_queue``); it is held for that frontend until it is answered or withdrawn,
+        or the frontend selects again."""
+        for rid, holder in list(self.offered.items()):
+            if holder == LOCAL:
+                del self.offered[rid]
+        q = self.local_queue
+        chosen = self.selection(q, self.rng) if q else None
+        if chosen is not None:
+            self.offered[chosen.robot_id] = LOCAL
+        return chosen
+
+    # -- teachers attached over the network (teacher_hub.seats) -----------------------------
+    def _on_teacher_presence(self, key: str, name: str, alive: bool) -> None:
+        seat = self.seats.get(name)
+        if alive:
+            if seat is None:
+                if name == LOCAL or len(self.seats) > MAX_TEACHERS:
+                    why = "is the hub's own" if name == LOCAL else f"{MAX_TEACHERS} are attached"
+                    self.rejections.reject(key, f"teacher name {name!r} refused: {why}")
+                    return
+                self.seats[name] = TeacherSeat(name, "client", attached_at=self.now)
+            self.seats[name].online = True
+            log.info("teacher %s attached", name)
+            self._offer_to_free_seats()
+            return
+        if seat is None or not seat.online:
+            return
+        seat.online = False
+        offer = seat.close_offer(self.now)
+        log.info("teacher %s left", name)
+        if offer is not None and self.offered.get(offer.robot_id) == name:
+            del self.offered[offer.robot_id]
+            seat.returned += 1
+            log.info("request %d of %s goes back to the queue", offer.request_id, offer.robot_id)
+        self._offer_to_free_seats()
+
+    def _offer_to_free_seats(self) -> None:
+        """Offer waiting requests to free attached teachers, least busy first, each
+        chosen by the selection function among the requests nobody holds."""
+        if len(self.seats) == 1 or self.phase == Phase.DONE:
+            return
+        free = sorted(
+            (s for s in self.seats.values() if s.name != LOCAL and s.free),
+            key=lambda s: (s.busy_time, s.name),
+        )
+        for seat in free:
+            open_ = [
+                r
+                for r in self.queue
+                if r.robot_id not in self.offered and (r.robot_id, r.request_id) not in seat.passed
+            ]
+            asked = [r for r in open_ if self._request_of(r.robot_id, r.request_id) is not None]
+            if not asked:
+                continue
+            chosen = self.selection(asked, self.rng)
+            self._offer(seat, chosen)
+
+    def _request_of(self, rid: str, request_id: int) -> Request | None:
+        req = self.robots[rid].request
+        return req if req is not None and req.request_id == request_id else None
+
+    def _offer(self, seat: TeacherSeat, pending: PendingRequest) -> None:
+        req = self._request_of(pending.robot_id, pending.request_id)
+        assert req is not None
+        expires = self.now + self.scenario.teacher.offer_timeout
+        seat.offer = Offered(pending.robot_id, pending.request_id, self.now, expires)
+        self.offered[pending.robot_id] = seat.name
+        waiting = sum(1 for r in self.pending if r not in self.offered)
+        offer = Offer(
+            pending.robot_id,
+            req.request_id,
+            req.reason,
+            req.features,
+            req.state,
+            req.actions,
+            req.proposed,
+            req.confidence,
+            req.opened_at,
+            expires,
+            waiting,
+        )
+        self.out.send(self.keys.offer(self.hub_id, seat.name), offer, reliable=True)
+        self._record("offer", pending.robot_id, teacher=seat.name, request_id=req.request_id)
+
+    def _close_offer(self, name: str, rid: str, request_id: int, outcome: str, why: str) -> None:
+        msg = OfferClosed(rid, request_id, outcome, clip(why, 200))
+        self.out.send(self.keys.offer(self.hub_id, name), msg, reliable=True)
+        if outcome != "refused":
+            self._record(f"offer/{outcome}", rid, teacher=name, request_id=request_id)
+
+    def _expire_offers(self) -> None:
+        for seat in self.seats.values():
+            offer = seat.offer
+            if offer is None or self.now < offer.expires_at:
+                continue
+            seat.close_offer(self.now)
+            seat.expired += 1
+            if self.offered.get(offer.robot_id) == seat.name:
+                del self.offered[offer.robot_id]
+            self._close_offer(seat.name, offer.robot_id, offer.request_id, "expired", "")
+            log.info(
+                "teacher %s held request %d of %s too long; it goes back to the queue",
+                seat.name,
+                offer.request_id,
+                offer.robot_id,
+            )
+
+    def _on_teacher_reply(self, key: str, name: str, reply: TeacherReply) -> None:
+        """An attached teacher's answer, pass or correction; a reply the hub does not
+        take is refused back to the teacher with the reason (and changes nothing)."""
+        seat = self.seats.get(name)
+        if seat is None or name == LOCAL or not seat.online:
+            self.rejections.reject(key, f"teacher {name!r} is not attached")
+            return
+        rid, request_id = reply.robot_id, reply.request_id
+        why = self._refusal(seat, reply)
+        if why:
+            seat.refused += 1
+            log.warning("refused %s's %s for %s: %s", name, reply.kind, rid, why)
+            self._close_offer(name, rid, request_id, "refused", why)
+            return
+        if reply.kind == "correct":
+            self.correct(rid, reply.decision_id, reply.action, seat=name)
+        elif reply.kind == "pass":
+            seat.close_offer(self.now)
+            seat.passes += 1
+            seat.passed.add((rid, request_id))
+            del self.offered[rid]
+            self._close_offer(name, rid, request_id, "passed", "")
+            self._offer_to_free_seats()
+        else:
+            self.demonstrate(rid, request_id, reply.action, reply.seen_at, seat=name)
+
+    def _refusal(self, seat: TeacherSeat, reply: TeacherReply) -> str:
+        """Why the hub does not take this reply ("" if it does)."""
+        rid = reply.robot_id
+        if reply.kind not in ("answer", "pass", "correct"):
+            return f"kind {clip(reply.kind, 32)!r} is not answer, pass or correct"
+        if rid not in self.robots:
+            return f"robot {clip(rid, 64)!r} is not in the scenario"
+        if reply.kind != "pass" and reply.action not in self.scenario.robot(rid).actions.names:
+            return f"{clip(reply.action, 64)!r} is not one of {rid}'s actions"
+        if reply.kind == "correct":
+            return "" if self.corrections_enabled else f"corrections are off ({self.phase})"
+        pending = self.pending.get(rid)
+        if pending is None or pending.request_id != reply.request_id:
+            return f"request {reply.request_id} of {rid} is not open (answered or withdrawn)"
+        if self.offered.get(rid) != seat.name:
+            return f"request {reply.request_id} of {rid} is not offered to {seat.name}"
+        return ""
 
     # -- teacher actions --------------------------------------------------------------------
     def _new_demo_id(self) -> str:
@@ -390,12 +595,16 @@ class HubCore:
         action: str,
         seen_at: float = -1.0,
         known_wrong: bool = False,
+        seat: str = LOCAL,
     ) -> bool:
         """Answer an open request about the robot's state at sim time ``seen_at`` (when
-        the teacher looked; -1: now). False (nothing sent) if it is no longer open.
-        ``known_wrong``: a scripted teacher's deliberate mistake, counted once stored."""
+        the teacher looked; -1: now). False (nothing sent) if it is no longer open, or
+        is offered to another teacher than ``seat``. ``known_wrong``: a scripted
+        teacher's deliberate mistake, counted once stored."""
         req = self.pending.get(robot_id)
         if req is None or req.request_id != request_id:
+            return False
+        if self.offered.get(robot_id, seat) != seat:
             return False
         demo = Demonstration(self._new_demo_id(), "request", action, request_id, 0, seen_at)
         asked = self.robots[robot_id].request
@@ -404,10 +613,13 @@ class HubCore:
             self._answer_notes[demo.demo_id] = note
         self.waits.append(self.now - req.opened_at)
         self._send(robot_id, demo)
-        self._remove_pending(robot_id)
+        if seat == LOCAL:
+            self.seats[LOCAL].answers += 1
+        self._remove_pending(robot_id, answered_by=seat)
         return True
 
-    def correct(self, robot_id: str, decision_id: int, action: str) -> None:
+    def correct(self, robot_id: str, decision_id: int, action: str, seat: str = LOCAL) -> None:
+        self.seats[seat].corrections += 1
         self._send(
             robot_id, Demonstration(self._new_demo_id(), "correction", action, 0, decision_id)
         )
@@ -469,6 +681,21 @@ class HubCore:
         )
         self.out.send(self.keys.teacher(self.hub_id), msg, reliable=reliable)
 
+    def _teacher_figures(self, elapsed: float) -> dict[str, dict[str, Any]]:
+        """Per teacher (the hub's own frontend as ``local``); the local seat's busy time
+        is what its frontend reported (add_busy)."""
+        correct = sum(
+            n for v in self.robots.values() for k, n in v.autonomous.items() if k.endswith("/ok")
+        )
+        labels = sum(s.answers + s.corrections for s in self.seats.values())
+        self.seats[LOCAL].kind = self.teacher_kind
+        self.seats[LOCAL].busy_time = self.busy_time
+        return {
+            name: seat.figures(elapsed, correct, labels)
+            for name, seat in self.seats.items()
+            if name != LOCAL or seat.answers + seat.corrections or self.teacher is not None
+        }
+
     def summary(self) -> dict[str, Any]:
         self._account_queue()
         elapsed = self.elapsed()
@@ -515,6 +742,7 @@ class HubCore:
                 "model": self.scenario.teacher.model,
                 "wrong_labels": getattr(self.teacher, "wrong_labels", 0),
             },
+            "teachers": self._teacher_figures(elapsed),
             "hub_rejected": self.rejections.count,
             "world_rejected": self.world_rejected,
             "eval_outcomes": self.evaluation.eval_outcomes(),

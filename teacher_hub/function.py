@@ -55,7 +55,7 @@ class FunctionTeacher:
         self.serving_robot = ""  # answers take no time: the teacher is never busy
 
     def tick(self, hub: HubCore) -> None:
-        for pending in hub.queue:
+        for pending in hub.local_queue:
             rid, request_id = pending.robot_id, pending.request_id
             request = hub.robots[rid].request
             if (rid, request_id) in self.asked or request is None:

@@ -112,7 +112,7 @@ class ScriptedTeacher:
         req = hub.select()
         now = hub.now
         if req is not None:
-            waiting = max(0, len(hub.pending) - 1)
+            waiting = max(0, hub.queue_length - 1)
             slower = 1.0 + self.spec.queue_slowdown * waiting
             duration = self.spec.response_time.sample(self.rng) * slower
             seen = self._look(hub, req.robot_id) if self.spec.look == "start" else None

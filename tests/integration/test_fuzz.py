@@ -46,6 +46,7 @@ from protocol.messages import (
     Observation,
     Request,
     Status,
+    TeacherReply,
     WorldSnapshot,
     decode,
     message_types,
@@ -92,6 +93,7 @@ def targets(keys: Keys) -> list[Target]:
         Target(keys.clock, Clock, ("hub",), sender="world"),
         Target(keys.snapshot, WorldSnapshot, ("hub",)),
         Target(keys.ground_truth, GroundTruth, ("hub",), sender="world"),
+        Target(keys.teacher_reply("ann"), TeacherReply, ("hub",), sender="ann"),
         # wildcard subscriptions also hear robots that are not in the scenario
         Target(keys.request(OTHER), None, ("hub",)),
         Target(keys.status(OTHER), None, ("hub",)),

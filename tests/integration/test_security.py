@@ -361,7 +361,7 @@ def test_acl_holds_across_two_meshed_routers(tmp_path, certs, session_name, iden
 
 
 def test_acl_is_derived_from_the_fleet():
-    fleet = Fleet("s1", ("A", "B", "C"), ("hub", "h2"))
+    fleet = Fleet("s1", ("A", "B", "C"), ("hub", "h2"), teachers=("ann",))
     acl = access_control(fleet)
     assert acl["enabled"] and acl["default_permission"] == "deny"
     rules = {r["id"]: r for r in acl["rules"]}
@@ -390,8 +390,14 @@ def test_acl_is_derived_from_the_fleet():
         assert not any(k.endswith(("/obs", "/act/done")) for k in own)
         assert f"flexmlfd/s1/robot/{rid}/obs" in puts["world"]
     assert not puts.get("viewer"), "the viewer publishes nothing"
+    # an attached teacher teaches through the hub only: its replies, nothing of a robot's
+    assert puts["teacher-ann"] == {"flexmlfd/s1/teacher/ann/reply"}
+    tokens = {who: {k for m, k in g if m == "liveliness_token"} for who, g in granted.items()}
+    assert tokens["teacher-ann"] == {"flexmlfd/s1/teacher/ann"}
+    assert "flexmlfd/s1/hub/hub/offer/*" in puts["hub-hub"]
     names = {s["id"] for s in acl["subjects"]}
-    clients = {"robot-A", "robot-B", "robot-C", "hub-hub", "hub-h2", "world", "viewer"}
+    clients = {"robot-A", "robot-B", "robot-C", "hub-hub", "hub-h2", "teacher-ann", "world"}
+    clients |= {"viewer"}
     assert names == clients | {"router (certificate)"}
     assert all(s["link_protocols"] == ["tls"] for s in acl["subjects"])
     with pytest.raises(ConfigError, match="robot id"):

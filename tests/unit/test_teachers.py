@@ -1,0 +1,151 @@
+"""Several teachers, one fleet: teachers attached to the hub over the bus (in memory).
+
+The hub offers each request to one attached teacher at a time; answers from anyone else
+are refused with a reason; a teacher that leaves gives its request back to the queue.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+
+from protocol.channel import Outbox
+from protocol.keys import Keys
+from protocol.messages import Offer, OfferClosed, TeacherReply, decode
+from protocol.transport import MemoryTransport
+from teacher_hub.seats import LOCAL
+from tests.fixtures.harness import MemorySession, attach_teacher, memory_session
+
+
+def _stored_requests(session: MemorySession) -> dict[str, int]:
+    out = {}
+    for rid, robot in session.robots.items():
+        with sqlite3.connect(robot.store.path) as con:
+            (n,) = con.execute("SELECT COUNT(*) FROM demos WHERE kind = 'request'").fetchone()
+        out[rid] = n
+    return out
+
+
+def _listen(session: MemorySession, key: str) -> list:
+    """Every message published on ``key`` from now on, decoded."""
+    heard: list = []
+    MemoryTransport(session.bus).subscribe(key, lambda k, p: heard.append(decode(p).body))
+    return heard
+
+
+def test_two_attached_teachers_teach_a_fleet_and_each_request_is_answered_once(tmp_path):
+    session = memory_session(tmp_path, teacher="none")
+    ann = attach_teacher(session, "ann", seed=1)
+    bob = attach_teacher(session, "bob", seed=2)
+    keys = Keys(session.scenario.session)
+    to_ann = _listen(session, keys.offer("hub", "ann"))
+    to_bob = _listen(session, keys.offer("hub", "bob"))
+    hub = session.hub
+    assert hub is not None
+    try:
+        assert session.run_until(lambda: hub.all_learned_at is not None, max_sim_time=900)
+        offers = [m for m in to_ann + to_bob if isinstance(m, Offer)]
+        # no request was ever offered to both teachers, and each was offered once
+        ids = [(m.robot_id, m.request_id) for m in offers]
+        assert len(ids) == len(set(ids))
+        answered = ann.desk.answers + bob.desk.answers
+        assert ann.desk.answers > 0 and bob.desk.answers > 0
+        stored = _stored_requests(session)
+        assert sum(stored.values()) == answered == len(hub.waits)
+        summary = hub.summary()
+        teachers = summary["teachers"]
+        assert set(teachers) == {"ann", "bob"}  # the hub's own frontend is "none"
+        assert teachers["ann"]["answers"] == ann.desk.answers
+        assert teachers["bob"]["answers"] == bob.desk.answers
+        assert teachers["ann"]["refused"] == teachers["bob"]["refused"] == 0
+        assert 0 < teachers["ann"]["busy_share"] < 1
+        assert teachers["ann"]["reaction_mean"] > 0
+        closed = [m.outcome for m in to_ann + to_bob if isinstance(m, OfferClosed)]
+        assert closed.count("answered") == answered
+    finally:
+        session.close()
+
+
+def test_an_answer_from_a_teacher_the_request_was_not_offered_to_is_refused(tmp_path):
+    session = memory_session(tmp_path, teacher="none")
+    ann = attach_teacher(session, "ann")
+    keys = Keys(session.scenario.session)
+    hub = session.hub
+    assert hub is not None
+    try:
+        assert session.run_until(lambda: bool(ann.desk.pending), max_sim_time=60)
+        held = next(iter(ann.desk.pending.values()))
+        attach_teacher(session, "bob")
+        to_bob = _listen(session, keys.offer("hub", "bob"))
+        rogue = MemoryTransport(session.bus)
+        Outbox(rogue, "bob", lambda: hub.now).send(
+            keys.teacher_reply("bob"),
+            TeacherReply("answer", held.robot_id, held.request_id, 0, "Wait"),
+        )
+        session.pump()
+        refusals = [m for m in to_bob if isinstance(m, OfferClosed) and m.outcome == "refused"]
+        assert len(refusals) == 1
+        assert (
+            refusals[0].reason
+            == f"request {held.request_id} of {held.robot_id} is not offered to bob"
+        )
+        assert hub.summary()["teachers"]["bob"]["refused"] == 1
+        assert sum(_stored_requests(session).values()) == 0  # nothing was stored
+        assert hub.offered[held.robot_id] == "ann"  # still ann's
+    finally:
+        session.close()
+
+
+def test_a_request_held_by_a_teacher_that_leaves_is_offered_to_another(tmp_path):
+    session = memory_session(tmp_path, teacher="none")
+    ann = attach_teacher(session, "ann")
+    hub = session.hub
+    assert hub is not None
+    try:
+        assert session.run_until(lambda: bool(ann.desk.pending), max_sim_time=60)
+        held = next(iter(ann.desk.pending.values()))
+        ann.close()  # its liveliness token goes: the process ended or its network went
+        session.pump()
+        assert held.robot_id not in hub.offered  # back in the queue
+        assert hub.summary()["teachers"]["ann"]["returned"] == 1
+        bob = attach_teacher(session, "bob")
+        session.pump()
+        assert hub.offered[held.robot_id] == "bob"
+        assert (held.robot_id, held.request_id) in {
+            (p.robot_id, p.request_id) for p in bob.desk.pending.values()
+        }
+        assert session.run_until(lambda: bob.desk.answers >= 1, max_sim_time=120)
+        assert sum(_stored_requests(session).values()) == bob.desk.answers
+    finally:
+        session.close()
+
+
+def test_a_pass_goes_to_the_next_free_teacher_and_the_hub_frontend_keeps_off_held_ones(
+    tmp_path,
+):
+    session = memory_session(tmp_path, teacher="none")
+    ann = attach_teacher(session, "ann")
+    keys = Keys(session.scenario.session)
+    hub = session.hub
+    assert hub is not None
+    try:
+        assert session.run_until(lambda: bool(ann.desk.pending), max_sim_time=60)
+        held = next(iter(ann.desk.pending.values()))
+        assert hub.local_queue == [r for r in hub.queue if r.robot_id != held.robot_id]
+        assert not hub.demonstrate(held.robot_id, held.request_id, "Wait")  # ann holds it
+        assert hub.offered[held.robot_id] == "ann"
+        ann.desk.pending.clear()  # ann stops working on it and gives it back
+        ann.out.send(
+            keys.teacher_reply("ann"),
+            TeacherReply("pass", held.robot_id, held.request_id, 0, ""),
+        )
+        session.pump()
+        assert hub.offered.get(held.robot_id) is None  # nobody else is attached
+        bob = attach_teacher(session, "bob")
+        session.pump()
+        assert hub.offered.get(held.robot_id) == "bob"
+        figures = hub.summary()["teachers"]
+        assert figures["ann"]["passes"] == 1
+        assert LOCAL not in figures
+        assert bob.desk.pending
+    finally:
+        session.close()
