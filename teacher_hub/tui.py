@@ -37,6 +37,7 @@ from teacher_hub.core import HubCore
 from teacher_hub.node import HubConfig, HubRuntime
 from teacher_hub.oracles import consult
 from teacher_hub.repair import DemoRecord, fetch_demos
+from teacher_hub.seats import LOCAL
 from teacher_hub.selection import PendingRequest, Selection, get_selection
 from teacher_hub.views import AutonomousAction, Phase, RobotView
 
@@ -322,8 +323,9 @@ class TeacherApp(App[dict]):
         self.redraw()
 
     def order(self) -> list[PendingRequest]:
-        """Pending requests in the suggested order; paused robots' requests last."""
-        q = self.hub.queue
+        """Pending requests in the suggested order; paused robots' requests last; those an
+        attached teacher holds are not shown (the robot's mode says who has it)."""
+        q = self.hub.local_queue
         paused = tuple(sorted(self.teacher.paused))
         key = (*((r.robot_id, r.request_id) for r in q), paused, self._served)
         if key != self._order_key:
@@ -354,6 +356,9 @@ class TeacherApp(App[dict]):
             return "starting"
         if view.robot_id in self._teaching:
             return "being taught"
+        holder = self.hub.offered.get(view.robot_id, LOCAL)
+        if view.robot_id in self.hub.pending and holder != LOCAL:
+            return f"with {holder}"  # an attached teacher holds its request
         if view.robot_id in self.hub.pending:
             return "waiting"
         return MODE_NAMES.get(view.status.mode, view.status.mode)
@@ -430,6 +435,10 @@ class TeacherApp(App[dict]):
                 "(Tab selects one; c then a key corrects its last autonomous action)",
                 "warning",
             )
+            return
+        holder = hub.offered.get(rid, LOCAL)
+        if holder != LOCAL:
+            self.say(f"request #{req.request_id} of {rid} is with teacher {holder}", "warning")
             return
         if self.shown_request.get(rid) != req.request_id:
             self.shown_request[rid] = req.request_id
@@ -792,6 +801,15 @@ class TeacherApp(App[dict]):
         )
         if s["unacknowledged"]:
             t.append(f" · unacknowledged {s['unacknowledged']}")
+        attached = [seat for name, seat in hub.seats.items() if name != LOCAL and seat.online]
+        if attached:
+            held = ", ".join(
+                f"{seat.name} ({seat.offer.robot_id} #{seat.offer.request_id})"
+                if seat.offer
+                else f"{seat.name} (free)"
+                for seat in attached
+            )
+            t.append(f"\nalso teaching: {held}")
         return t
 
 
