@@ -18,7 +18,7 @@ import pytest
 
 from tests.fixtures.processes import exit_code, free_port, wait_until
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.integration
 
 TASK1 = "world_sim/tasks/ballsort/scenarios/task1.toml"
 LEASE = 10.0  # zenoh's default liveliness lease (s): a lost teacher is noticed within it
