@@ -301,6 +301,8 @@ class HubCore:
         if req.open:
             if current is not None and current.request_id == req.request_id:
                 return  # already known (recovered twice)
+            if current is not None:  # a newer request replaces it: its offer ends
+                self._release_offer(rid, current.request_id)
             view.requests += 1
             view.asked[clip(req.reason, 32)] += 1
             view.hovering += req.hovering
@@ -516,6 +518,13 @@ class HubCore:
         )
         self.out.send(self.keys.offer(self.hub_id, seat.name), offer, reliable=True)
         self._record("offer", pending.robot_id, teacher=seat.name, request_id=req.request_id)
+
+    def _release_offer(self, rid: str, request_id: int) -> None:
+        """Whoever holds robot ``rid``'s request ``request_id`` no longer does (withdrawn)."""
+        holder = self.offered.pop(rid, None)
+        if holder is not None and holder != LOCAL:
+            self.seats[holder].close_offer(self.now)
+            self._close_offer(holder, rid, request_id, "withdrawn", "")
 
     def _close_offer(self, name: str, rid: str, request_id: int, outcome: str, why: str) -> None:
         msg = OfferClosed(rid, request_id, outcome, clip(why, 200))

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import sqlite3
 
+import msgspec
+
 from protocol.channel import Outbox
 from protocol.keys import Keys
 from protocol.messages import Offer, OfferClosed, TeacherReply, decode
@@ -147,5 +149,32 @@ def test_a_pass_goes_to_the_next_free_teacher_and_the_hub_frontend_keeps_off_hel
         assert figures["ann"]["passes"] == 1
         assert LOCAL not in figures
         assert bob.desk.pending
+    finally:
+        session.close()
+
+
+def test_a_newer_request_of_the_same_robot_ends_the_offer_of_the_old_one(tmp_path):
+    """A robot's request that replaces its open one (the close not heard, as across a hub
+    restart) frees the teacher that held the old one, and is offered afresh."""
+    session = memory_session(tmp_path, teacher="none")
+    ann = attach_teacher(session, "ann")
+    keys = Keys(session.scenario.session)
+    hub = session.hub
+    assert hub is not None
+    try:
+        assert session.run_until(lambda: bool(ann.desk.pending), max_sim_time=60)
+        held = next(iter(ann.desk.pending.values()))
+        to_ann = _listen(session, keys.offer("hub", "ann"))
+        asked = hub.robots[held.robot_id].request
+        assert asked is not None
+        newer = msgspec.structs.replace(asked, request_id=asked.request_id + 100)
+        Outbox(MemoryTransport(session.bus), held.robot_id, lambda: hub.now).send(
+            keys.request(held.robot_id), newer
+        )
+        session.pump()
+        closed = [m for m in to_ann if isinstance(m, OfferClosed)]
+        assert [(m.request_id, m.outcome) for m in closed][:1] == [(held.request_id, "withdrawn")]
+        offers = [m for m in to_ann if isinstance(m, Offer)]
+        assert offers and offers[0].request_id == asked.request_id + 100  # ann is offered it
     finally:
         session.close()
