@@ -248,13 +248,13 @@ def list_session(
                 _on_status(keys, members, *item)
         for h in handles:
             h.close()
-    order = {"world": 0, "hub": 1, "robot": 2, "viewer": 3}
+    order = {"world": 0, "hub": 1, "teacher": 2, "robot": 3, "viewer": 4}
     rows = sorted(members.values(), key=lambda m: (order.get(m.kind, 4), m.name))
     if not rows:
         print(f"nobody in session {keys.session!r} (is the router reachable?)", file=stream)
     for m in rows:
         state = "online" if m.online else "offline"
-        print(f"{m.kind:<6} {m.name:<12} {state:<8} {m.detail}".rstrip(), file=stream)
+        print(f"{m.kind:<7} {m.name:<12} {state:<8} {m.detail}".rstrip(), file=stream)
     return rows
 
 
@@ -272,6 +272,7 @@ def _on_token(keys: Keys, members: dict, key: str, alive: bool) -> None:
         KeyKind.HUB_TOKEN: "hub",
         KeyKind.WORLD_TOKEN: "world",
         KeyKind.VIEWER_TOKEN: "viewer",
+        KeyKind.TEACHER_TOKEN: "teacher",
     }
     if parsed.kind in kinds:
         name = parsed.owner or "world"

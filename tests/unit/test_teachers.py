@@ -178,3 +178,14 @@ def test_a_newer_request_of_the_same_robot_ends_the_offer_of_the_old_one(tmp_pat
         assert offers and offers[0].request_id == asked.request_id + 100  # ann is offered it
     finally:
         session.close()
+
+
+def test_flexmlfd_list_counts_an_attached_teacher_as_a_member():
+    from deploy.traffic import _on_token
+
+    keys = Keys("s1")
+    members: dict = {}
+    _on_token(keys, members, keys.teacher_token("ann"), True)
+    assert [(m.kind, m.name, m.online) for m in members.values()] == [("teacher", "ann", True)]
+    _on_token(keys, members, keys.teacher_token("ann"), False)
+    assert not members[("teacher", "ann")].online
