@@ -317,6 +317,7 @@ class HubCore:
                     self.now,
                     req.confidence,
                     view.demos + view.corrections,
+                    view.status.autonomy if view.status is not None else 0.0,
                 ),
             )
             self._offer_to_free_seats()

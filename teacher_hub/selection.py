@@ -19,6 +19,7 @@ class PendingRequest:
     received_at: float  # sim time the hub learned of it
     confidence: float
     taught: int = 0  # demonstrations and corrections the robot had when it asked
+    autonomy: float = 0.0  # share of the robot's last decisions it took on its own then
 
 
 class Selection(Protocol):
@@ -65,12 +66,21 @@ def fewest_taught(queue: Sequence[PendingRequest], rng: np.random.Generator) -> 
     return min(queue, key=lambda r: (r.taught, r.opened_at, r.robot_id))
 
 
+def most_autonomous(queue: Sequence[PendingRequest], rng: np.random.Generator) -> PendingRequest:
+    """The robot closest to learned first (the highest share of its recent decisions
+    taken on its own): an answer there unblocks a robot that otherwise runs by itself, so
+    the fleet's autonomous time grows most per answer, and robots finish learning one by
+    one rather than all late; ties by age."""
+    return min(queue, key=lambda r: (-r.autonomy, r.opened_at, r.robot_id))
+
+
 _FACTORIES: dict[str, Callable[[], Selection]] = {
     "random": lambda: random_choice,
     "fifo": lambda: fifo,
     "round_robin": RoundRobin,
     "least_confident": lambda: least_confident,
     "fewest_taught": lambda: fewest_taught,
+    "most_autonomous": lambda: most_autonomous,
 }
 SELECTIONS = tuple(_FACTORIES)
 

@@ -300,6 +300,10 @@ def test_selection_functions():
     assert get_selection("least_confident")(q, rng).robot_id == "B"
     taught = [dataclasses.replace(r, taught=t) for r, t in zip(q, (4, 9, 2), strict=True)]
     assert get_selection("fewest_taught")(taught, rng).robot_id == "C"
+    autonomy = [dataclasses.replace(r, autonomy=a) for r, a in zip(q, (0.5, 0.2, 0.9), strict=True)]
+    assert get_selection("most_autonomous")(autonomy, rng).robot_id == "C"
+    tied = [dataclasses.replace(r, autonomy=0.5) for r in q]
+    assert get_selection("most_autonomous")(tied, rng).robot_id == "A"  # the oldest
     round_robin = get_selection("round_robin")
     assert [round_robin(q, rng).robot_id for _ in range(4)] == ["A", "B", "C", "A"]
     assert round_robin(q[:2], rng).robot_id == "B"  # A was served last: B's turn
