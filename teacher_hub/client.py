@@ -8,8 +8,10 @@ goes, the hub gives the request it held to another teacher.
 This process runs the scripted teacher (teacher_hub.scripted) with the scenario's oracle,
 fast or human-like. What the scripted teacher reads of the hub is an :class:`OfferDesk`:
 the offered request, the world's clock and ground truth, and the robots' statuses. It
-sees no autonomous actions, so it corrects nothing; the hub's own frontend does. Any
-other program can be a teacher the same way (docs/protocol.md, Teachers).
+watches the robots' autonomous actions itself (the hub's judging, teacher_hub.evaluation,
+fed the same messages) and corrects a wrong one it notices while it is free, as the hub's
+own scripted teacher does; the hub takes one correction per decision. Any other program
+can be a teacher the same way (docs/protocol.md, Teachers).
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from protocol.clock import SimClock
 from protocol.errors import ConfigError
 from protocol.keys import KeyKind, Keys, check_id
 from protocol.messages import (
+    ActionDone,
+    ActionTruth,
     Clock,
     GroundTruth,
     Offer,
@@ -39,6 +43,7 @@ from protocol.plugins import load_object
 from protocol.scenario import Scenario, TeacherSpec
 from protocol.session import SessionConfig
 from protocol.transport import Closeable, Inbox, Transport, ZenohTransport
+from teacher_hub.evaluation import Evaluation
 from teacher_hub.scripted import ScriptedTeacher
 from teacher_hub.selection import PendingRequest
 from teacher_hub.views import Phase, RobotView
@@ -71,8 +76,6 @@ class OfferDesk:
     same small API as the hub core (``now``, ``pending``, ``select``, ``demonstrate``,
     ...), backed by the offers made to it."""
 
-    corrections_enabled = False  # it sees no autonomous actions (module docstring)
-
     def __init__(self, scenario: Scenario, out: Outbox, reply_key: str) -> None:
         self.scenario = scenario
         self.out = out
@@ -85,6 +88,8 @@ class OfferDesk:
         self.offers: dict[str, Offer] = {}
         self.busy_time = 0.0
         self.answers = 0
+        self.corrections = 0
+        self.phase = Phase.LEARNING  # as this teacher judges it (the hub has the last word)
         self.outcomes: dict[str, int] = {}
         self.waiting = 0  # other requests waiting, as of the latest offer
 
@@ -130,9 +135,14 @@ class OfferDesk:
         self.answers += 1
         return True
 
+    @property
+    def corrections_enabled(self) -> bool:
+        return self.phase == Phase.LEARNING and self.scenario.teacher.corrections
+
     def correct(self, robot_id: str, decision_id: int, action: str) -> None:
         reply = TeacherReply("correct", robot_id, 0, decision_id, action)
         self.out.send(self.reply_key, reply, reliable=True)
+        self.corrections += 1
 
     def add_busy(self, seconds: float) -> None:
         self.busy_time += max(0.0, seconds)
@@ -160,12 +170,17 @@ class TeacherClient:
         self.desk = OfferDesk(sc, self.out, self.keys.teacher_reply(cfg.name))
         oracle = load_object(sc.teacher.oracle, "teacher.oracle")
         self.teacher = ScriptedTeacher(sc.teacher, oracle, np.random.default_rng(cfg.seed))
+        self.evaluation = Evaluation(
+            sc, oracle, self.desk.robots, lambda *a, **k: None, self._judged
+        )
         self.hub_phase = ""
         self._handles: list[Closeable] = []
         self._inputs: dict[KeyKind, tuple[Any, Any]] = {
             KeyKind.CLOCK: (Clock, self._on_clock),
             KeyKind.GROUND_TRUTH: (GroundTruth, self._on_truth),
             KeyKind.STATUS: (Status, self._on_status),
+            KeyKind.ACT_DONE: (ActionDone, self._on_action_done),
+            KeyKind.ACT_TRUTH: (ActionTruth, self._on_action_truth),
             KeyKind.OFFER: ((Offer, OfferClosed), self._on_offer),
             KeyKind.TEACHER: (TeacherStatus, self._on_hub_status),
         }
@@ -180,6 +195,8 @@ class TeacherClient:
             k.clock,
             k.ground_truth,
             k.all_robots("status"),
+            k.all_robots("act/done"),
+            k.all_act_truths,
             k.all_offers(self.cfg.name),
             f"{k.all_hub_tokens}/teacher",
         ]
@@ -214,6 +231,8 @@ class TeacherClient:
             self.rejections.reject(key, f"sender {env.sender!r} or time {env.time!r} refused")
             return
         self.desk.now = max(self.desk.now, env.time)
+        self.evaluation.on_clock(self.desk.now, env.body.episode)
+        self.desk.phase = self.evaluation.phase
         if not self.done:
             self.teacher.tick(self.desk)  # type: ignore[arg-type]
 
@@ -227,8 +246,30 @@ class TeacherClient:
 
     def _on_status(self, key: str, owner: str, env: Any) -> None:
         view = self.desk.robots.get(owner)
-        if view is not None and env.sender == owner:
-            view.status = env.body
+        if view is None or env.sender != owner:
+            return
+        status = env.body
+        new_decision = status.decision_id not in view.decision_states
+        view.status = status
+        view.online = True
+        view.remember_decision(status)
+        if new_decision and status.mode == "autonomous" and status.action:
+            view.note_autonomous(status.decision_id, status.action, self.desk.now)
+        self.evaluation.on_status(view, status, new_decision, self.desk.truth.get(owner))
+        self.desk.phase = self.evaluation.phase
+
+    def _on_action_done(self, key: str, owner: str, env: Any) -> None:
+        view = self.desk.robots.get(owner)
+        if view is not None and env.sender == "world":
+            self.evaluation.on_action_done(view, env.body)
+
+    def _on_action_truth(self, key: str, owner: str, env: Any) -> None:
+        view = self.desk.robots.get(owner)
+        if view is not None and env.sender == "world":
+            self.evaluation.on_action_truth(view, env.body)
+
+    def _judged(self, view: RobotView, decision_id: int, action: str, right: str | None) -> None:
+        self.teacher.on_autonomous_action(self.desk, view.robot_id, decision_id, action, right)  # type: ignore[arg-type]
 
     def _on_offer(self, key: str, owner: str, env: Any) -> None:
         body = env.body
@@ -253,6 +294,7 @@ class TeacherClient:
             "teacher": self.cfg.name,
             "model": self.spec.model,
             "answers": self.desk.answers,
+            "corrections": self.desk.corrections,
             "wrong_labels": self.teacher.wrong_labels,
             "busy_time": self.desk.busy_time,
             "offers_closed": dict(self.desk.outcomes),

@@ -13,6 +13,7 @@ import logging
 import math
 import time as _time
 import uuid
+from collections import deque
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
@@ -51,6 +52,7 @@ from teacher_hub.views import Phase, RobotView
 log = logging.getLogger(__name__)
 
 TEACHER_STATUS_MIN_GAP = 0.05  # wall seconds between teacher statuses caused by queue changes
+CORRECTED_KEPT = 512  # decisions remembered as corrected, per robot (as many as it keeps)
 
 
 class Teacher(Protocol):
@@ -115,6 +117,10 @@ class HubCore:
         # ``offered`` says which seat holds each robot's request (at most one)
         self.seats: dict[str, TeacherSeat] = {LOCAL: TeacherSeat(LOCAL, scenario.teacher.kind)}
         self.offered: dict[str, str] = {}
+        # the decisions each robot has been sent a correction for (one per decision)
+        self._corrected: dict[str, deque[int]] = {
+            rid: deque(maxlen=CORRECTED_KEPT) for rid in scenario.robot_ids
+        }
         self._demo_seq = itertools.count(1)
         self._demo_prefix = f"{hub_id}-{uuid.uuid4().hex[:8]}"
         # metrics
@@ -586,7 +592,11 @@ class HubCore:
         if reply.kind != "pass" and reply.action not in self.scenario.robot(rid).actions.names:
             return f"{clip(reply.action, 64)!r} is not one of {rid}'s actions"
         if reply.kind == "correct":
-            return "" if self.corrections_enabled else f"corrections are off ({self.phase})"
+            if not self.corrections_enabled:
+                return f"corrections are off ({self.phase})"
+            if reply.decision_id in self._corrected[rid]:
+                return f"decision {reply.decision_id} of {rid} is already corrected"
+            return ""
         pending = self.pending.get(rid)
         if pending is None or pending.request_id != reply.request_id:
             return f"request {reply.request_id} of {rid} is not open (answered or withdrawn)"
@@ -628,11 +638,17 @@ class HubCore:
         self._remove_pending(robot_id, answered_by=seat)
         return True
 
-    def correct(self, robot_id: str, decision_id: int, action: str, seat: str = LOCAL) -> None:
+    def correct(self, robot_id: str, decision_id: int, action: str, seat: str = LOCAL) -> bool:
+        """Send a correction of an autonomous decision; False (nothing sent) if that
+        decision has been corrected already (by any teacher)."""
+        if decision_id in self._corrected[robot_id]:
+            return False
         self.seats[seat].corrections += 1
+        self._corrected[robot_id].append(decision_id)
         self._send(
             robot_id, Demonstration(self._new_demo_id(), "correction", action, 0, decision_id)
         )
+        return True
 
     def forget(self, robot_id: str, demo_id: str) -> str:
         """Ask a robot to forget one stored demonstration; returns the edit's id (its

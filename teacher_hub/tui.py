@@ -515,7 +515,11 @@ class TeacherApp(App[dict]):
                 "warning",
             )
             return
-        hub.correct(rid, target.decision_id, action)
+        if not hub.correct(rid, target.decision_id, action):
+            self.say(
+                f"robot {rid}'s decision #{target.decision_id} is corrected already", "warning"
+            )
+            return
         self.teacher.answered(hub, self._correct_started)
         hub.publish_teacher_status()
         self.say(

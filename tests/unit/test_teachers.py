@@ -13,9 +13,13 @@ import msgspec
 from protocol.channel import Outbox
 from protocol.keys import Keys
 from protocol.messages import Offer, OfferClosed, TeacherReply, decode
+from protocol.scenario import load_scenario
 from protocol.transport import MemoryTransport
 from teacher_hub.seats import LOCAL
 from tests.fixtures.harness import MemorySession, attach_teacher, memory_session
+from tests.fixtures.paths import BALLSORT
+
+TASK2_SHARED = BALLSORT + "task2-shared.toml"
 
 
 def _stored_requests(session: MemorySession) -> dict[str, int]:
@@ -189,3 +193,35 @@ def test_flexmlfd_list_counts_an_attached_teacher_as_a_member():
     assert [(m.kind, m.name, m.online) for m in members.values()] == [("teacher", "ann", True)]
     _on_token(keys, members, keys.teacher_token("ann"), False)
     assert not members[("teacher", "ann")].online
+
+
+def test_attached_teachers_correct_wrong_autonomous_actions_once_each(tmp_path):
+    """Each attached scripted teacher judges the robots' autonomous actions itself and
+    corrects a wrong one it notices while free; the hub takes one correction per
+    decision and refuses the other teacher's with the reason. Task 2 (shared state):
+    its robots take a few wrong actions while they learn."""
+    sc = load_scenario(TASK2_SHARED, data_dir=str(tmp_path))
+    session = memory_session(tmp_path, scenario=sc, teacher="none")
+    ann = attach_teacher(session, "ann", seed=1)
+    bob = attach_teacher(session, "bob", seed=2)
+    hub = session.hub
+    assert hub is not None
+    try:
+        assert session.run_until(lambda: hub.all_learned_at is not None, max_sim_time=900)
+        sent = ann.desk.corrections + bob.desk.corrections
+        figures = hub.summary()["teachers"]
+        taken = figures["ann"]["corrections"] + figures["bob"]["corrections"]
+        assert taken > 0
+        stored = {}
+        for rid, robot in session.robots.items():
+            with sqlite3.connect(robot.store.path) as con:
+                rows = con.execute(
+                    "SELECT decision_id FROM demos WHERE kind = 'correction'"
+                ).fetchall()
+            stored[rid] = [d for (d,) in rows]
+            assert len(stored[rid]) == len(set(stored[rid]))  # one per decision
+        assert sum(len(v) for v in stored.values()) == taken
+        refused = figures["ann"]["refused"] + figures["bob"]["refused"]
+        assert sent == taken + refused
+    finally:
+        session.close()
