@@ -213,6 +213,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         view=args.view or "",
         restart=RestartPolicy.parse(args.restart, args.max_restarts, args.restart_backoff),
         teacher=args.teacher or "",
+        teachers=args.teachers,
     )
     return run(cfg, stop_on_signals())
 
@@ -478,6 +479,14 @@ def build_parser() -> argparse.ArgumentParser:
         "terminal (tui: the hub's UI runs here, the launcher logs to DATA_DIR/logs/up.log) or "
         "nobody started here (none: attach a hub from elsewhere; the run ends when its "
         "evaluation is done); default: the scenario's teacher",
+    )
+    p.add_argument(
+        "--teachers",
+        type=int,
+        default=1,
+        metavar="M",
+        help="scripted teachers in all: the hub's own and M-1 attached to it over the network "
+        "(flexmlfd teacher, named t2..tM; docs/protocol.md, Teachers)",
     )
     p.add_argument(
         "--timeout",

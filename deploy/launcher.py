@@ -48,6 +48,7 @@ from protocol.transport import ZenohTransport
 from robot_agent import fit_pool
 from robot_agent.fit_pool import POOL_ENV
 from teacher_hub.node import TEACHERS
+from teacher_hub.seats import MAX_TEACHERS
 from teacher_hub.views import Phase
 
 log = logging.getLogger(__name__)
@@ -126,6 +127,8 @@ class LaunchConfig:
     restart: RestartPolicy = field(default_factory=RestartPolicy)
     teacher: str = ""  # "" = the scenario's teacher.kind; else one of teacher_hub.node.TEACHERS
     report: bool = True  # print on stdout: the attach command, the summary (and plot) at the end
+    # scripted teachers in all: the hub's own and teachers - 1 attached ones (t2, t3, ...)
+    teachers: int = 1
 
     def __post_init__(self) -> None:
         if self.timeout < 0:
@@ -135,6 +138,12 @@ class LaunchConfig:
         if self.teacher and self.teacher not in TEACHERS:
             raise ConfigError(
                 "teacher", f"must be one of {', '.join(TEACHERS)}, got {self.teacher!r}"
+            )
+        if not (isinstance(self.teachers, int) and 1 <= self.teachers <= MAX_TEACHERS):
+            raise ConfigError("teachers", f"must be 1..{MAX_TEACHERS}, got {self.teachers!r}")
+        if self.teachers > 1 and self.teacher_kind != "scripted":
+            raise ConfigError(
+                "teachers", f"more than one needs the scripted teacher, not {self.teacher_kind!r}"
             )
 
     @property
@@ -295,6 +304,11 @@ def plan_children(cfg: LaunchConfig) -> list[Child]:
     elif kind != "none":
         argv = _cli("hub", *common, "--quiet", "--teacher", kind)
         children.append(Child("hub", argv, logs / "hub.log", role="hub"))
+    for i in range(2, cfg.teachers + 1):  # attached teachers: the run goes on without them
+        name = f"t{i}"
+        argv = _cli("teacher", *common, "--name", name, "--teacher-seed", str(i))
+        log_path = logs / f"teacher-{name}.log"
+        children.append(Child(f"teacher-{name}", argv, log_path, optional=True, role="teacher"))
     if cfg.view:
         outputs = ["--save", str(cfg.recording)] + ([f"--{cfg.view}"] if cfg.view != "save" else [])
         children.append(

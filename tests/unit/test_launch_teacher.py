@@ -34,3 +34,17 @@ def test_each_teacher_gets_its_hub_or_none(tmp_path):
 def test_an_unknown_teacher_is_refused_naming_the_field(tmp_path):
     with pytest.raises(ConfigError, match=r"^teacher: must be one of scripted, tui, none, got 'x'"):
         _config(tmp_path, "x")
+
+
+def test_more_teachers_are_attached_children_named_t2_and_on(tmp_path):
+    sc = load_scenario(TASK1, data_dir=str(tmp_path))
+    cfg = LaunchConfig(sc, [TASK1, "--data-dir", str(tmp_path)], teachers=3)
+    children = {c.name: c for c in plan_children(cfg)}
+    assert {"hub", "teacher-t2", "teacher-t3"} <= set(children)
+    t3 = children["teacher-t3"]
+    assert t3.argv[t3.argv.index("teacher") :][-4:] == ["--name", "t3", "--teacher-seed", "3"]
+    assert t3.optional and t3.role == "teacher"  # the run goes on without it
+    with pytest.raises(ConfigError, match=r"^teachers: more than one needs the scripted"):
+        LaunchConfig(sc, [TASK1], teacher="tui", teachers=2)
+    with pytest.raises(ConfigError, match=r"^teachers: must be 1\.\.64, got 0"):
+        LaunchConfig(sc, [TASK1], teachers=0)
