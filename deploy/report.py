@@ -134,3 +134,21 @@ def print_summary(summary: dict[str, Any], console: Console | None = None) -> No
         f"{_pct(tea['busy_share'])} · requests answered {tea['requests_answered']} · "
         f"wait {wait} · queue mean {tea['queue_mean']:.2f}, max {tea['queue_max']}",
     )
+    attached = {n: f for n, f in summary.get("teachers", {}).items() if f["kind"] == "client"}
+    if attached:  # several teachers: each one's share of the teaching
+        teachers = Table(title="teachers (local: the hub's own)")
+        teachers.add_column("teacher")
+        for col in ("answers", "corr.", "passes", "refused", "busy", "reaction"):
+            teachers.add_column(col, justify="right")
+        for name, f in summary["teachers"].items():
+            reaction = "—" if f["reaction_mean"] is None else f"{f['reaction_mean']:.1f} s"
+            teachers.add_row(
+                name,
+                str(f["answers"]),
+                str(f["corrections"]),
+                str(f["passes"]),
+                str(f["refused"]),
+                _pct(f["busy_share"]),
+                reaction,
+            )
+        print_unwrapped(console, teachers)

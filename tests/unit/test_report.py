@@ -49,3 +49,25 @@ def test_the_summary_on_a_terminal_fits_its_width():
     out = io.StringIO()
     print_summary(_summary(), Console(file=out, width=60, force_terminal=True, color_system=None))
     assert max(len(line) for line in out.getvalue().splitlines()) <= 60
+
+
+def test_attached_teachers_get_a_table_of_their_own():
+    figures = {"answers": 7, "corrections": 2, "passes": 1, "refused": 0}
+    figures |= {"busy_share": 0.25, "reaction_mean": 1.5}
+    summary = _summary() | {
+        "teachers": {
+            "local": figures | {"kind": "scripted"},
+            "ann": figures | {"kind": "client", "answers": 9, "reaction_mean": None},
+        }
+    }
+    out = io.StringIO()
+    print_summary(summary, Console(file=out, width=120))
+    text = out.getvalue()
+    assert "teachers (local: the hub's own)" in text
+    rows = [line for line in text.splitlines() if "│ ann " in line or "│ local " in line]
+    assert len(rows) == 2 and "9" in rows[1] and "—" in rows[1], text
+    out = io.StringIO()
+    print_summary(
+        _summary() | {"teachers": {"local": summary["teachers"]["local"]}}, Console(file=out)
+    )
+    assert "teachers (" not in out.getvalue()  # one teacher: the line above says it all
