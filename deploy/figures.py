@@ -142,7 +142,8 @@ def teachers_figure(runs: dict[str, Path]) -> Figure:
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(
-        "The same scenarios and seeds, taught by different teachers (labels: trials completed)"
+        "The same scenarios and seeds, run by different teachers or learners "
+        "(labels: trials completed)"
     )
     fig.tight_layout()
     return fig
