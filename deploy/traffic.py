@@ -294,9 +294,13 @@ def _on_status(keys: Keys, members: dict, key: str, payload: bytes) -> None:
         )
     elif isinstance(body, TeacherStatus):
         queue_text = ", ".join(body.queue) or "empty"
+        attached = ", ".join(
+            f"{t} ({', '.join(r for r, h in body.held.items() if h == t) or 'free'})"
+            for t in body.teachers
+        )
         _member(members, "hub", parsed.owner).detail = (
             f"teacher {body.teacher}, {body.phase}, queue {queue_text}, "
-            f"busy {100 * body.busy_share:.0f}%"
+            f"busy {100 * body.busy_share:.0f}%" + (f"; attached {attached}" if attached else "")
         )
     elif isinstance(body, Clock) and env.sender == "world":
         _member(

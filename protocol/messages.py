@@ -60,6 +60,7 @@ Floats = Annotated[tuple[Float, ...], Meta(max_length=MAX_ITEMS)]
 Ints = Annotated[tuple[int, ...], Meta(max_length=MAX_ITEMS)]
 FloatMap = Annotated[dict[Str, Float], Meta(max_length=MAX_ITEMS)]
 IntMap = Annotated[dict[Str, int], Meta(max_length=MAX_ITEMS)]
+StrMap = Annotated[dict[Str, Str], Meta(max_length=MAX_ITEMS)]
 
 _REGISTRY: dict[str, type[Message]] = {}
 M = TypeVar("M", bound="Message")
@@ -710,7 +711,10 @@ class ActionTruth(Message):
 
 
 class TeacherStatus(Message):
-    """Hub → all: the teacher's queue and load, for frontends and the viewer."""
+    """Hub → all: the teacher's queue and load, for frontends and the viewer.
+
+    ``teachers``: the teachers attached over the network now; ``held``: which of them
+    holds each robot's request (robot id → teacher name)."""
 
     TYPE: ClassVar[str] = "teacher"
     teacher: Str
@@ -720,6 +724,8 @@ class TeacherStatus(Message):
     demos: int
     corrections: int
     phase: Str
+    teachers: Strs = ()
+    held: StrMap = {}
 
 
 class Offer(Message):

@@ -704,6 +704,8 @@ class HubCore:
             sum(v.demos for v in self.robots.values()),
             sum(v.corrections for v in self.robots.values()),
             self.phase,
+            tuple(n for n, seat in self.seats.items() if n != LOCAL and seat.online),
+            {rid: name for rid, name in self.offered.items() if name != LOCAL},
         )
         self.out.send(self.keys.teacher(self.hub_id), msg, reliable=reliable)
 

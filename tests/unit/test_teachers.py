@@ -12,7 +12,7 @@ import msgspec
 
 from protocol.channel import Outbox
 from protocol.keys import Keys
-from protocol.messages import Offer, OfferClosed, TeacherReply, decode
+from protocol.messages import Offer, OfferClosed, TeacherReply, TeacherStatus, decode, encode
 from protocol.scenario import load_scenario
 from protocol.transport import MemoryTransport
 from teacher_hub.seats import LOCAL
@@ -146,9 +146,15 @@ def test_a_pass_goes_to_the_next_free_teacher_and_the_hub_frontend_keeps_off_hel
         )
         session.pump()
         assert hub.offered.get(held.robot_id) is None  # nobody else is attached
+        statuses = _listen(session, keys.teacher("hub"))
         bob = attach_teacher(session, "bob")
         session.pump()
         assert hub.offered.get(held.robot_id) == "bob"
+        hub.publish_teacher_status()
+        session.pump()
+        status = statuses[-1]  # what frontends and flexmlfd list are told
+        assert set(status.teachers) == {"ann", "bob"}
+        assert status.held[held.robot_id] == "bob"
         figures = hub.summary()["teachers"]
         assert figures["ann"]["passes"] == 1
         assert LOCAL not in figures
@@ -185,7 +191,7 @@ def test_a_newer_request_of_the_same_robot_ends_the_offer_of_the_old_one(tmp_pat
 
 
 def test_flexmlfd_list_counts_an_attached_teacher_as_a_member():
-    from deploy.traffic import _on_token
+    from deploy.traffic import _on_status, _on_token
 
     keys = Keys("s1")
     members: dict = {}
@@ -193,6 +199,11 @@ def test_flexmlfd_list_counts_an_attached_teacher_as_a_member():
     assert [(m.kind, m.name, m.online) for m in members.values()] == [("teacher", "ann", True)]
     _on_token(keys, members, keys.teacher_token("ann"), False)
     assert not members[("teacher", "ann")].online
+    status = TeacherStatus(
+        "none", "", ("A", "B"), 0.0, 3, 0, "learning", ("ann", "bob"), {"A": "ann"}
+    )
+    _on_status(keys, members, keys.teacher("hub"), encode(status, "hub", 1, 2.0))
+    assert members[("hub", "hub")].detail.endswith("; attached ann (A), bob (free)")
 
 
 def test_attached_teachers_correct_wrong_autonomous_actions_once_each(tmp_path):
