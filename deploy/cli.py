@@ -258,6 +258,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         trial_timeout=args.trial_timeout,
         teacher_model=args.teacher_model or "",
         mistake_rate=args.mistake_rate,
+        teachers=args.teachers,
     )
     report = run(cfg, stop_on_signals(), command="flexmlfd " + " ".join(sys.argv[1:]))
     print((Path(cfg.out_dir) / "results.md").read_text())
@@ -304,6 +305,8 @@ def cmd_scale(args: argparse.Namespace) -> int:
         trial_timeout=args.trial_timeout,
         max_sim_time=args.max_sim_time,
         mode_scenarios=tuple(args.mode_scenario),
+        teachers=args.teachers,
+        teacher_model=args.teacher_model or "",
     )
     report = run(cfg, stop_on_signals(), command="flexmlfd " + " ".join(sys.argv[1:]))
     print((Path(cfg.out_dir) / "results.md").read_text())
@@ -581,6 +584,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="the scripted teacher's share of wrong labels for every trial",
     )
     p.add_argument(
+        "--teachers", type=int, default=1, metavar="M", help="scripted teachers per trial (up)"
+    )
+    p.add_argument(
         "--log-level", default=_env(ENV_LOG_LEVEL, "INFO"), type=log_level, help=LOG_LEVEL_HELP
     )
     p.set_defaults(func=cmd_experiment)
@@ -647,6 +653,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1, help="first seed (trial k uses seed + k)")
     p.add_argument("--out", default="results/scale", help="output directory")
     p.add_argument("--trial-timeout", type=float, default=1800.0, help="wall seconds per trial")
+    p.add_argument(
+        "--teachers", type=int, default=1, metavar="M", help="scripted teachers per trial (up)"
+    )
+    p.add_argument(
+        "--teacher-model",
+        choices=("fast", "human"),
+        default=None,
+        help="the scripted teachers' model for every trial (default: the scenario's own)",
+    )
     p.add_argument(
         "--mode-scenario",
         type=_mode_file,

@@ -27,6 +27,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from protocol.errors import ConfigError
 from protocol.scenario import load_scenario
+from teacher_hub.seats import MAX_TEACHERS
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,7 @@ class ExperimentConfig:
     trial_timeout: float = 900.0
     teacher_model: str = ""  # fast or human; "": each scenario's own
     mistake_rate: float | None = None  # None: the teacher model's own
+    teachers: int = 1  # scripted teachers per trial: the hub's own and teachers - 1 attached
 
     def __post_init__(self) -> None:
         if not self.scenarios:
@@ -51,6 +53,8 @@ class ExperimentConfig:
             raise ConfigError("speed", f"must be in (0, 1000], got {self.speed}")
         if self.trial_timeout <= 0:
             raise ConfigError("trial_timeout", f"must be > 0, got {self.trial_timeout}")
+        if not 1 <= self.teachers <= MAX_TEACHERS:
+            raise ConfigError("teachers", f"must be 1..{MAX_TEACHERS}, got {self.teachers}")
 
 
 def _free_port() -> int:
@@ -87,6 +91,8 @@ def run_trial(scenario: str, seed: int, out: Path, cfg: ExperimentConfig) -> dic
         argv += ["--teacher-model", cfg.teacher_model]
     if cfg.mistake_rate is not None:
         argv += ["--mistake-rate", str(cfg.mistake_rate)]
+    if cfg.teachers > 1:
+        argv += ["--teachers", str(cfg.teachers)]
     out.parent.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     with out.with_name(f"{out.name}-up.log").open("wb") as log:  # `up` clears ``out``

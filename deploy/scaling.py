@@ -61,6 +61,8 @@ class ScaleConfig:
     # (mode, scenario file): that mode's cells start from this file instead of ``scenario``
     # (e.g. the common policy's own learner and stop settings, beacon3-common.toml)
     mode_scenarios: tuple[tuple[str, str], ...] = ()
+    teachers: int = 1  # scripted teachers per trial (flexmlfd up --teachers)
+    teacher_model: str = ""  # fast or human for every trial; "": the scenario's own
 
     def __post_init__(self) -> None:
         for mode, _ in self.mode_scenarios:
@@ -272,7 +274,11 @@ def run(cfg: ScaleConfig, stop: threading.Event | None = None, command: str = ""
         (cfg.selection_robots, "synchronous", s) for s in cfg.selections if s != default_selection
     ]
     exp = ExperimentConfig(
-        scenarios=(cfg.scenario,), speed=cfg.speed, trial_timeout=cfg.trial_timeout
+        scenarios=(cfg.scenario,),
+        speed=cfg.speed,
+        trial_timeout=cfg.trial_timeout,
+        teachers=cfg.teachers,
+        teacher_model=cfg.teacher_model,
     )
     results: list[dict[str, Any]] = []
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn())
