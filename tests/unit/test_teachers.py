@@ -15,7 +15,9 @@ from protocol.keys import Keys
 from protocol.messages import Offer, OfferClosed, TeacherReply, TeacherStatus, decode, encode
 from protocol.scenario import load_scenario
 from protocol.transport import MemoryTransport
+from teacher_hub.client import TeacherClient
 from teacher_hub.seats import LOCAL
+from teacher_hub.selection import PendingRequest
 from tests.fixtures.harness import MemorySession, attach_teacher, memory_session
 from tests.fixtures.paths import BALLSORT
 
@@ -36,6 +38,15 @@ def _listen(session: MemorySession, key: str) -> list:
     heard: list = []
     MemoryTransport(session.bus).subscribe(key, lambda k, p: heard.append(decode(p).body))
     return heard
+
+
+def _ann_holding(tmp_path) -> tuple[MemorySession, TeacherClient, PendingRequest]:
+    """A Task 1 session whose hub has no frontend of its own, and teacher ann attached
+    and holding the first request offered to her."""
+    session = memory_session(tmp_path, teacher="none")
+    ann = attach_teacher(session, "ann")
+    assert session.run_until(lambda: bool(ann.desk.pending), max_sim_time=60)
+    return session, ann, next(iter(ann.desk.pending.values()))
 
 
 def test_two_attached_teachers_teach_a_fleet_and_each_request_is_answered_once(tmp_path):
@@ -72,14 +83,11 @@ def test_two_attached_teachers_teach_a_fleet_and_each_request_is_answered_once(t
 
 
 def test_an_answer_from_a_teacher_the_request_was_not_offered_to_is_refused(tmp_path):
-    session = memory_session(tmp_path, teacher="none")
-    ann = attach_teacher(session, "ann")
+    session, _ann, held = _ann_holding(tmp_path)
     keys = Keys(session.scenario.session)
     hub = session.hub
     assert hub is not None
     try:
-        assert session.run_until(lambda: bool(ann.desk.pending), max_sim_time=60)
-        held = next(iter(ann.desk.pending.values()))
         attach_teacher(session, "bob")
         to_bob = _listen(session, keys.offer("hub", "bob"))
         rogue = MemoryTransport(session.bus)
@@ -102,13 +110,10 @@ def test_an_answer_from_a_teacher_the_request_was_not_offered_to_is_refused(tmp_
 
 
 def test_a_request_held_by_a_teacher_that_leaves_is_offered_to_another(tmp_path):
-    session = memory_session(tmp_path, teacher="none")
-    ann = attach_teacher(session, "ann")
+    session, ann, held = _ann_holding(tmp_path)
     hub = session.hub
     assert hub is not None
     try:
-        assert session.run_until(lambda: bool(ann.desk.pending), max_sim_time=60)
-        held = next(iter(ann.desk.pending.values()))
         ann.close()  # its liveliness token goes: the process ended or its network went
         session.pump()
         assert held.robot_id not in hub.offered  # back in the queue
@@ -128,14 +133,11 @@ def test_a_request_held_by_a_teacher_that_leaves_is_offered_to_another(tmp_path)
 def test_a_pass_goes_to_the_next_free_teacher_and_the_hub_frontend_keeps_off_held_ones(
     tmp_path,
 ):
-    session = memory_session(tmp_path, teacher="none")
-    ann = attach_teacher(session, "ann")
+    session, ann, held = _ann_holding(tmp_path)
     keys = Keys(session.scenario.session)
     hub = session.hub
     assert hub is not None
     try:
-        assert session.run_until(lambda: bool(ann.desk.pending), max_sim_time=60)
-        held = next(iter(ann.desk.pending.values()))
         assert hub.local_queue == [r for r in hub.queue if r.robot_id != held.robot_id]
         assert not hub.demonstrate(held.robot_id, held.request_id, "Wait")  # ann holds it
         assert hub.offered[held.robot_id] == "ann"
@@ -166,14 +168,11 @@ def test_a_pass_goes_to_the_next_free_teacher_and_the_hub_frontend_keeps_off_hel
 def test_a_newer_request_of_the_same_robot_ends_the_offer_of_the_old_one(tmp_path):
     """A robot's request that replaces its open one (the close not heard, as across a hub
     restart) frees the teacher that held the old one, and is offered afresh."""
-    session = memory_session(tmp_path, teacher="none")
-    ann = attach_teacher(session, "ann")
+    session, _ann, held = _ann_holding(tmp_path)
     keys = Keys(session.scenario.session)
     hub = session.hub
     assert hub is not None
     try:
-        assert session.run_until(lambda: bool(ann.desk.pending), max_sim_time=60)
-        held = next(iter(ann.desk.pending.values()))
         to_ann = _listen(session, keys.offer("hub", "ann"))
         asked = hub.robots[held.robot_id].request
         assert asked is not None
