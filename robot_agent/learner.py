@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 from scipy.special import expit, logsumexp
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
+from sklearn.model_selection import StratifiedKFold
 from sklearn.svm import SVC
 from sklearn.utils import check_random_state
 
@@ -33,7 +34,9 @@ from robot_agent.policy import (
     Reason,
     _gmm_posterior,
     _reordered_proba,
+    _svm_binary,
     _svm_coupled,
+    _svm_multiclass,
     couple_pairwise,
 )
 
@@ -42,6 +45,7 @@ __all__ = [
     "CalibratedSVC",
     "Decision",
     "GaussianMixtureClassifier",
+    "OneVsRestSVC",
     "Policy",
     "Reason",
     "boundary_thresholds",
@@ -233,6 +237,77 @@ class CalibratedSVC(ClassifierMixin, BaseEstimator):
         return self._coupled(_one_vs_one(self.svc_, np.asarray(X, dtype=np.float64)))
 
 
+class OneVsRestSVC(ClassifierMixin, BaseEstimator):
+    """RBF SVC with one-vs-rest Platt sigmoids, normalised: what
+    ``CalibratedClassifierCV(SVC(), ensemble=False)`` computes, without its per-fold
+    overhead (``CBALearner(calibration="one_vs_rest")``; the beacon scenarios use it).
+
+    The per-class sigmoids are fitted on out-of-fold decision values (stratified,
+    ``min(cv, smallest class)`` folds) and the SVC on all data: ``cv`` + 1 SVC fits.
+    While some action has a single example no stratified split exists, so the sigmoids
+    are fitted in-sample; Platt's prior-corrected targets, (n+1)/(n+2), keep such tiny
+    classes' probabilities modest, so the robot asks.
+    """
+
+    def __init__(
+        self,
+        C: float = 1.0,
+        gamma: str | float = "scale",
+        cv: int = 5,
+        random_state: int | None = None,
+    ) -> None:
+        self.C = C
+        self.gamma = gamma
+        self.cv = cv
+        self.random_state = random_state
+
+    def fit(self, X: ArrayLike, y: ArrayLike) -> OneVsRestSVC:
+        """Fit the SVC and its calibration (needs at least two classes)."""
+        X = np.asarray(X, dtype=np.float64)
+        y = np.asarray(y)
+        self.classes_, y_idx, counts = np.unique(y, return_inverse=True, return_counts=True)
+        smallest = int(counts.min())
+        # fitted on class indices: the same model as on the labels, without the cost of
+        # validating string targets in every fit
+        self.svc_ = SVC(C=self.C, gamma=self.gamma).fit(X, y_idx)
+        width = len(self.classes_) if len(self.classes_) > 2 else 1
+        if smallest >= 2:
+            splitter = StratifiedKFold(
+                n_splits=min(self.cv, smallest), shuffle=True, random_state=self.random_state
+            )
+            # cross_val_predict's folds, without its per-fold overhead (most of a small
+            # fit); every class is in every training part (folds <= smallest class)
+            decision = np.empty((len(y), width))
+            for train, test in splitter.split(X, y_idx):
+                fold = SVC(C=self.C, gamma=self.gamma).fit(X[train], y_idx[train])
+                decision[test] = fold.decision_function(X[test]).reshape(len(test), width)
+        else:
+            decision = self.svc_.decision_function(X)
+        decision = decision.reshape(len(y), -1)  # binary: one column, the second class's
+        columns = range(len(self.classes_)) if decision.shape[1] > 1 else [1]
+        sigmoids = [platt_sigmoid(decision[:, i], y_idx == k) for i, k in enumerate(columns)]
+        self.slope_ = np.array([a for a, _ in sigmoids])
+        self.offset_ = np.array([b for _, b in sigmoids])
+        return self
+
+    def _calibrated(self, decision: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Class probabilities from decision values (columns: classes, or the second
+        class's alone when binary), normalised as CalibratedClassifierCV does."""
+        p = expit(-(self.slope_ * decision + self.offset_))
+        if p.shape[1] == 1:
+            return np.column_stack([1.0 - p[:, 0], p[:, 0]])
+        total = p.sum(axis=1, keepdims=True)
+        uniform = np.full_like(p, 1.0 / p.shape[1])
+        p = np.divide(p, total, out=uniform, where=total != 0)
+        p[(p > 1.0) & (p <= 1.0 + 1e-5)] = 1.0
+        return p
+
+    def predict_proba(self, X: ArrayLike) -> NDArray[np.float64]:
+        """Calibrated class probabilities, columns in ``classes_`` order."""
+        decision = self.svc_.decision_function(np.asarray(X, dtype=np.float64))
+        return self._calibrated(decision.reshape(len(decision), -1))
+
+
 class GaussianMixtureClassifier(ClassifierMixin, BaseEstimator):
     """One GaussianMixture per action; the posterior over actions by Bayes' rule.
 
@@ -318,6 +393,38 @@ def _svm_fast_proba(clf: CalibratedSVC) -> Proba:
     )
 
 
+def _ovr_fast_proba(clf: OneVsRestSVC) -> Proba:
+    """Single-row ``clf.predict_proba`` in plain numpy, without sklearn's per-call checks.
+
+    Re-derives libsvm's one-vs-one RBF decision values, sklearn's OvO→OvR transform and
+    the per-class sigmoids; equal to ``predict_proba`` up to float rounding (tested).
+    """
+    svc = clf.svc_
+    sv = np.ascontiguousarray(svc.support_vectors_)
+    gamma = float(svc._gamma)
+    slope, offset = clf.slope_, clf.offset_
+    n_classes = len(svc.classes_)
+    if n_classes == 2:
+        w = svc.dual_coef_[0].copy()
+        b = float(svc.intercept_[0])
+        return partial(_svm_binary, sv, gamma, w, b, float(slope[0]), float(offset[0]))
+
+    # W[p] holds, for pair p = (i, j), the coefficients of class i's and class j's SVs.
+    starts = np.concatenate([[0], np.cumsum(svc.n_support_)])
+    pairs = [(i, j) for i in range(n_classes) for j in range(i + 1, n_classes)]
+    W = np.zeros((len(pairs), len(sv)))
+    signs = np.zeros((n_classes, len(pairs)))
+    wins_i = np.zeros((n_classes, len(pairs)))
+    for p, (i, j) in enumerate(pairs):
+        W[p, starts[i] : starts[i + 1]] = svc.dual_coef_[j - 1, starts[i] : starts[i + 1]]
+        W[p, starts[j] : starts[j + 1]] = svc.dual_coef_[i, starts[j] : starts[j + 1]]
+        signs[i, p], signs[j, p] = 1.0, -1.0
+        wins_i[i, p] = 1.0
+    wins_j = np.abs(signs) - wins_i
+    intercept = svc.intercept_.copy()
+    return partial(_svm_multiclass, sv, gamma, W, intercept, signs, wins_i, wins_j, slope, offset)
+
+
 def _gmm_fast_proba(clf: GaussianMixtureClassifier) -> Proba:
     """Single-row posterior with all classes' components stacked into a few arrays."""
     means = np.concatenate([g.means_ for g in clf.mixtures_])
@@ -342,6 +449,8 @@ def _fast_proba(clf: Any, classes: NDArray[np.str_]) -> Proba:
     """
     if type(clf) is CalibratedSVC:
         return _svm_fast_proba(clf)
+    if type(clf) is OneVsRestSVC:
+        return _ovr_fast_proba(clf)
     if type(clf) is GaussianMixtureClassifier:
         return _gmm_fast_proba(clf)
     cols = np.searchsorted(classes, np.asarray(clf.classes_).astype(str))
@@ -486,6 +595,15 @@ def _out_of_fold_proba(
     return proba
 
 
+#: The SVM's probabilities (``CBALearner(calibration=...)``, docs/learner.md): pairwise
+#: coupling, whose folds also give the thresholds (``cv`` + 1 SVC fits per re-learn), or
+#: one-vs-rest sigmoids, whose thresholds need a cross-validation of their own (36 fits).
+CALIBRATIONS: dict[str, type[CalibratedSVC] | type[OneVsRestSVC]] = {
+    "pairwise": CalibratedSVC,
+    "one_vs_rest": OneVsRestSVC,
+}
+
+
 class CBALearner(BaseEstimator):
     """A CBA policy: classifier, per-boundary confidence thresholds, distance threshold.
 
@@ -549,10 +667,12 @@ class CBALearner(BaseEstimator):
       distance sees a first-ever value of one, the classifier sees it standardised.
     - NaN/inf in X, or X and y of different lengths: LearnerError.
 
-    Classifiers (``classifier``): ``"svm"``, a :class:`CalibratedSVC` (RBF, ``C``,
-    ``gamma``); ``"gmm"``, a :class:`GaussianMixtureClassifier` (``n_components``,
-    ``reg_covar``); or any scikit-learn classifier with ``predict_proba``, cloned and
-    fitted on standardised features.
+    Classifiers (``classifier``): ``"svm"``, an RBF SVC (``C``, ``gamma``) whose
+    probabilities ``calibration`` chooses: ``"pairwise"`` (:class:`CalibratedSVC`) or
+    ``"one_vs_rest"`` (:class:`OneVsRestSVC`); ``"gmm"``, a
+    :class:`GaussianMixtureClassifier` (``n_components``, ``reg_covar``); or any
+    scikit-learn classifier with ``predict_proba``, cloned and fitted on standardised
+    features.
     """
 
     def __init__(
@@ -569,6 +689,7 @@ class CBALearner(BaseEstimator):
         random_state: int | None = None,
         C: float = 1.0,
         gamma: str | float = "scale",
+        calibration: str = "pairwise",
         n_components: int = 3,
         reg_covar: float = 1e-2,
     ) -> None:
@@ -584,6 +705,7 @@ class CBALearner(BaseEstimator):
         self.random_state = random_state
         self.C = C
         self.gamma = gamma
+        self.calibration = calibration
         self.n_components = n_components
         self.reg_covar = reg_covar
 
@@ -654,7 +776,13 @@ class CBALearner(BaseEstimator):
                 raise ConfigError("gamma", f"must be 'scale', 'auto' or > 0, got {self.gamma!r}")
             if isinstance(self.gamma, Real):
                 positive("gamma", self.gamma)
-            return CalibratedSVC(C=self.C, gamma=self.gamma, cv=self.cv, random_state=seed)
+            if self.calibration not in CALIBRATIONS:
+                raise ConfigError(
+                    "calibration",
+                    f"must be one of {', '.join(CALIBRATIONS)}, got {self.calibration!r}",
+                )
+            svc = CALIBRATIONS[self.calibration]
+            return svc(C=self.C, gamma=self.gamma, cv=self.cv, random_state=seed)
         if self.classifier == "gmm":
             n = self.n_components
             if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
@@ -780,7 +908,7 @@ class CBALearner(BaseEstimator):
         if len(classes) >= 2:
             try:
                 self.classifier_ = estimator.fit(Xs, classes[y_idx])
-                if isinstance(self.classifier_, CalibratedSVC):  # its calibration's folds
+                if type(self.classifier_) is CalibratedSVC:  # its calibration's folds
                     self.oof_proba_ = self.classifier_.oof_proba_
                 else:
                     rng = check_random_state(self.random_state)

@@ -117,6 +117,44 @@ class Decision:
         return self.reason is Reason.CONFIDENT
 
 
+def _svm_binary(
+    sv: NDArray[np.float64],
+    gamma: float,
+    w: NDArray[np.float64],
+    b: float,
+    slope: float,
+    offset: float,
+    xs: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
+    p1 = _expit(-(slope * (w @ k + b) + offset))
+    return np.array([1.0 - p1, p1])
+
+
+def _svm_multiclass(
+    sv: NDArray[np.float64],
+    gamma: float,
+    W: NDArray[np.float64],
+    intercept: NDArray[np.float64],
+    signs: NDArray[np.float64],
+    wins_i: NDArray[np.float64],
+    wins_j: NDArray[np.float64],
+    slope: NDArray[np.float64],
+    offset: NDArray[np.float64],
+    xs: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
+    dec = W @ k + intercept  # one-vs-one decision values, libsvm's pair order
+    total = signs @ dec
+    votes = wins_i @ (dec >= 0) + wins_j @ (dec < 0)
+    ovr = votes + total / (3 * (np.abs(total) + 1))  # sklearn's _ovr_decision_function
+    p = _expit(-(slope * ovr + offset))
+    s = p.sum()
+    p = p / s if s != 0 else np.full(len(p), 1.0 / len(p))
+    p[(p > 1.0) & (p <= 1.0 + 1e-5)] = 1.0
+    return p
+
+
 #: Pairwise probabilities are clipped to [PAIR_EPS, 1 - PAIR_EPS] before coupling, as
 #: libsvm does: the coupling's linear system is then never singular.
 PAIR_EPS = 1e-7

@@ -24,6 +24,7 @@ from robot_agent.learner import (
     CalibratedSVC,
     CBALearner,
     Decision,
+    OneVsRestSVC,
     Reason,
     boundary_thresholds,
     build_distance_index,
@@ -494,6 +495,7 @@ def test_decide_before_fit_and_bad_states() -> None:
         ({"C": -1.0}, "C"),
         ({"gamma": "wide"}, "gamma"),
         ({"gamma": 0.0}, "gamma"),
+        ({"calibration": "sigmoid"}, "calibration"),
         ({"classifier": "gmm", "n_components": 0}, "n_components"),
         ({"classifier": "gmm", "reg_covar": 0.0}, "reg_covar"),
     ],
@@ -520,6 +522,7 @@ def test_get_params_set_params_round_trip() -> None:
         "random_state": 42,
         "C": 10.0,
         "gamma": 0.5,
+        "calibration": "one_vs_rest",
         "n_components": 2,
         "reg_covar": 0.1,
     }
@@ -776,6 +779,48 @@ def test_a_class_missing_from_a_folds_training_part_gets_probability_zero_there(
     assert clf.oof_proba_[lone, 2] == 0.0
     np.testing.assert_allclose(clf.oof_proba_.sum(axis=1), 1.0)
     assert 0.0 < clf.predict_proba(X[lone : lone + 1])[0, 2] < 0.9  # calibrated in sample
+
+
+@SLOW
+@given(n_classes=st.integers(2, 4), seed=st.integers(0, 2**16), per=st.sampled_from([3, 12]))
+def test_one_vs_rest_svc_predicts_as_sklearns_calibrated_classifier(
+    n_classes: int, seed: int, per: int
+) -> None:
+    """The SVC and Platt sigmoids of ``CalibratedClassifierCV(SVC(), ensemble=False)``
+    with the same folds, to the Platt fit's tolerance."""
+    from sklearn.calibration import CalibratedClassifierCV
+    from sklearn.model_selection import StratifiedKFold
+    from sklearn.svm import SVC
+
+    rng = np.random.default_rng(seed)
+    X, y = clusters(rng.uniform(-3, 3, (n_classes, 3)), per=per, noise=1.0, seed=seed)
+    ours = OneVsRestSVC(cv=5, random_state=seed).fit(X, y)
+    folds = StratifiedKFold(min(5, per), shuffle=True, random_state=seed)
+    theirs = CalibratedClassifierCV(SVC(), ensemble=False, cv=folds).fit(X, y)
+    queries = np.vstack([X, rng.normal(0, 4, (20, 3))])
+    np.testing.assert_allclose(
+        ours.predict_proba(queries), theirs.predict_proba(queries), atol=1e-5
+    )
+    assert list(ours.classes_) == list(theirs.classes_)
+
+
+@pytest.mark.parametrize("n_classes", [2, 4])
+def test_the_one_vs_rest_learner_decides_as_its_classifier_and_cross_validates_it(
+    n_classes: int,
+) -> None:
+    centres = np.array([[0.0, 0], [3, 0], [0, 3], [3, 3]])[:n_classes]
+    X, y = clusters(centres, per=12, noise=1.1, seed=n_classes)
+    learner = CBALearner("svm", calibration="one_vs_rest", random_state=0).fit(X, y)
+    assert type(learner.classifier_) is OneVsRestSVC
+    assert not hasattr(learner.classifier_, "oof_proba_")  # thresholds: a CV of their own
+    kept = int((~learner.label_noise_).sum())
+    assert learner.oof_proba_.shape == (kept, n_classes)
+    for q in [*X[:10], [1.5, 1.5], [9.0, -4.0]]:
+        xs = (np.asarray(q) - learner.mean_) / learner.scale_
+        expected = learner.classifier_.predict_proba(xs[None])[0]
+        assert learner.decide(q).confidence == pytest.approx(expected.max(), abs=1e-12)
+    restored = pickle.loads(pickle.dumps(learner))
+    assert restored.decide(X[0]) == learner.decide(X[0])
 
 
 @pytest.mark.parametrize("n", [2, 10, 1000])
