@@ -148,7 +148,8 @@ def threshold_time(learner: CBALearner, X: np.ndarray, y: list[str], repeats: in
     are part of the re-learn time, not of this.
     """
     Xd = X / learner.distance_scale_
-    y_idx = np.searchsorted(learner.classes_, np.array(y))
+    # the classifier and its thresholds are fitted without the label noise it set aside
+    y_idx = np.searchsorted(learner.classes_, np.array(y)[~learner.label_noise_])
     names = tuple(str(c) for c in learner.classes_)
     best = math.inf
     for _ in range(repeats):
