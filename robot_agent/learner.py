@@ -130,7 +130,24 @@ def _one_vs_one(svc: SVC, X: NDArray[np.float64]) -> NDArray[np.float64]:
     return -dec.reshape(-1, 1) if len(svc.classes_) == 2 else dec
 
 
-class CalibratedSVC(ClassifierMixin, BaseEstimator):
+class _CalibratedRBF(ClassifierMixin, BaseEstimator):
+    """The parameters both SVM calibrations take: the RBF SVC's ``C`` and ``gamma``, the
+    calibration folds ``cv`` and their shuffle's ``random_state``."""
+
+    def __init__(
+        self,
+        C: float = 1.0,
+        gamma: str | float = "scale",
+        cv: int = 5,
+        random_state: int | None = None,
+    ) -> None:
+        self.C = C
+        self.gamma = gamma
+        self.cv = cv
+        self.random_state = random_state
+
+
+class CalibratedSVC(_CalibratedRBF):
     """RBF SVC with libsvm's pairwise-coupled probabilities, without the deprecated
     ``SVC(probability=True)``, and its out-of-fold probabilities as a by-product.
 
@@ -150,18 +167,6 @@ class CalibratedSVC(ClassifierMixin, BaseEstimator):
     Pairwise coupling was chosen over normalised one-vs-rest sigmoids by measurement
     (docs/learner.md): with many actions the latter seldom exceed 0.9.
     """
-
-    def __init__(
-        self,
-        C: float = 1.0,
-        gamma: str | float = "scale",
-        cv: int = 5,
-        random_state: int | None = None,
-    ) -> None:
-        self.C = C
-        self.gamma = gamma
-        self.cv = cv
-        self.random_state = random_state
 
     def _svc(self) -> SVC:
         return SVC(C=self.C, gamma=self.gamma, decision_function_shape="ovo")
@@ -237,7 +242,7 @@ class CalibratedSVC(ClassifierMixin, BaseEstimator):
         return self._coupled(_one_vs_one(self.svc_, np.asarray(X, dtype=np.float64)))
 
 
-class OneVsRestSVC(ClassifierMixin, BaseEstimator):
+class OneVsRestSVC(_CalibratedRBF):
     """RBF SVC with one-vs-rest Platt sigmoids, normalised: what
     ``CalibratedClassifierCV(SVC(), ensemble=False)`` computes, without its per-fold
     overhead (``CBALearner(calibration="one_vs_rest")``; the beacon scenarios use it).
@@ -248,18 +253,6 @@ class OneVsRestSVC(ClassifierMixin, BaseEstimator):
     are fitted in-sample; Platt's prior-corrected targets, (n+1)/(n+2), keep such tiny
     classes' probabilities modest, so the robot asks.
     """
-
-    def __init__(
-        self,
-        C: float = 1.0,
-        gamma: str | float = "scale",
-        cv: int = 5,
-        random_state: int | None = None,
-    ) -> None:
-        self.C = C
-        self.gamma = gamma
-        self.cv = cv
-        self.random_state = random_state
 
     def fit(self, X: ArrayLike, y: ArrayLike) -> OneVsRestSVC:
         """Fit the SVC and its calibration (needs at least two classes)."""
