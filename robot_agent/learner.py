@@ -524,6 +524,7 @@ def boundary_thresholds(
     default: float,
     ceiling: float = 1.0,
     support: int = 0,
+    floor: float = 0.0,
 ) -> tuple[dict[tuple[str, str], float], dict[tuple[str, str], int]]:
     """Per-boundary confidence thresholds from out-of-fold probabilities, O(n·k).
 
@@ -531,7 +532,8 @@ def boundary_thresholds(
     the classifier got it wrong on the boundary between p and t. A boundary's threshold
     is the mean confidence (probability of p) of the points misclassified on it
     (Chernova & Veloso, HRI 2008; JAIR 2009), pooling a-taken-for-b and b-taken-for-a
-    since both cross the same boundary; ``default`` where there are none. An error whose
+    since both cross the same boundary; ``default`` where there are none; never below
+    ``floor`` (errors made at low confidence must not make the robot bolder). An error whose
     predicted action has at least ``support`` examples counts at most ``ceiling``: a
     classifier that knows an action that well and is still sure of it against the label
     has met a mislabelled point, not a boundary. Returns thresholds and error counts,
@@ -553,7 +555,7 @@ def boundary_thresholds(
     for i in range(k):
         for j in range(i + 1, k):
             n = int(counts[i * k + j])
-            t = float(sums[i * k + j] / n) if n else default
+            t = max(float(sums[i * k + j] / n), floor) if n else default
             for pair in ((classes[i], classes[j]), (classes[j], classes[i])):
                 thresholds[pair] = t
                 errors[pair] = n
@@ -628,7 +630,10 @@ class CBALearner(BaseEstimator):
       points misclassified on it (see :func:`boundary_thresholds`). A boundary with no
       such point gets ``default_confidence_threshold`` = 0.7: above the 0.5 of a state
       midway between two actions and the ≈1/3 near a three-way boundary, below what a
-      calibrated classifier gives inside a cluster of a few examples. An error whose
+      calibrated classifier gives inside a cluster of a few examples. A boundary's
+      threshold is never below ``min_confidence_threshold`` (0.0, the method as
+      published): over many actions the errors' mean can fall under 0.5 (a top action
+      at 0.3 of seven), where acting is a bet at worse than even odds. An error whose
       predicted action has at least ``cv`` examples counts at most
       ``max_confidence_threshold`` = 0.95: a mislabelled demonstration inside a
       well-known action's cluster is predicted as that action at confidence ≈ 1.0 (a
@@ -676,6 +681,7 @@ class CBALearner(BaseEstimator):
         feature_widths: Sequence[float | None] | None = None,
         exact_features: Sequence[int] = (),
         default_confidence_threshold: float = 0.7,
+        min_confidence_threshold: float = 0.0,
         max_confidence_threshold: float = 0.95,
         label_noise_share: float = 0.8,
         cv: int = 5,
@@ -692,6 +698,7 @@ class CBALearner(BaseEstimator):
         self.feature_widths = feature_widths
         self.exact_features = exact_features
         self.default_confidence_threshold = default_confidence_threshold
+        self.min_confidence_threshold = min_confidence_threshold
         self.max_confidence_threshold = max_confidence_threshold
         self.label_noise_share = label_noise_share
         self.cv = cv
@@ -747,6 +754,12 @@ class CBALearner(BaseEstimator):
         t = self.default_confidence_threshold
         if not (isinstance(t, Real) and not isinstance(t, bool) and 0.0 <= t <= 1.0):
             raise ConfigError("default_confidence_threshold", f"must be in [0, 1], got {t!r}")
+        low = self.min_confidence_threshold
+        if not (isinstance(low, Real) and not isinstance(low, bool) and 0.0 <= low <= t):
+            raise ConfigError(
+                "min_confidence_threshold",
+                f"must be in [0, default_confidence_threshold] = [0, {t}], got {low!r}",
+            )
         top = self.max_confidence_threshold
         if not (isinstance(top, Real) and not isinstance(top, bool) and t <= top <= 1.0):
             raise ConfigError(
@@ -915,6 +928,7 @@ class CBALearner(BaseEstimator):
                 y_idx,
                 names,
                 default,
+                floor=float(self.min_confidence_threshold),
                 ceiling=float(self.max_confidence_threshold),
                 support=self.cv,
             )

@@ -287,6 +287,22 @@ def test_boundary_without_errors_gets_default_threshold(kind: str) -> None:
     assert learner.decide(X[0]).confidence_threshold == 0.65
 
 
+def test_errors_made_at_low_confidence_never_lower_a_threshold_below_its_floor() -> None:
+    # seven actions in a ring of overlapping clusters: the coupled SVM's errors sit well
+    # under 0.5, and a robot whose threshold followed them would act at worse than even odds
+    centres = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 8)[:-1]])
+    X, y = clusters(3.0 * centres, per=12, noise=1.5, seed=11)
+    params = {"default_confidence_threshold": 0.5, "random_state": 0}
+    bare = CBALearner(**params).fit(X, y)
+    low = {k: t for k, t in bare.confidence_thresholds_.items() if bare.boundary_errors_[k]}
+    assert min(low.values()) < 0.5  # the mean of the errors alone would go under
+    floored = CBALearner(min_confidence_threshold=0.5, **params).fit(X, y)
+    for pair, t in low.items():
+        assert floored.confidence_thresholds_[pair] == max(t, 0.5)
+    bold = [x for x in X if bare.decide(x).autonomous and bare.decide(x).confidence < 0.5]
+    assert bold and not any(floored.decide(x).autonomous for x in bold)
+
+
 @pytest.mark.parametrize("kind", CLASSIFIERS)
 def test_duplicate_states_with_different_labels_make_the_robot_ask(kind: str) -> None:
     X, y = clusters(np.array([[-5.0, 0], [5, 0]]), per=10, noise=0.5, seed=7)
@@ -484,6 +500,8 @@ def test_decide_before_fit_and_bad_states() -> None:
         ({"default_confidence_threshold": 1.5}, "default_confidence_threshold"),
         ({"max_confidence_threshold": 1.01}, "max_confidence_threshold"),
         ({"max_confidence_threshold": 0.6}, "max_confidence_threshold"),  # < the default
+        ({"min_confidence_threshold": -0.1}, "min_confidence_threshold"),
+        ({"min_confidence_threshold": 0.8}, "min_confidence_threshold"),  # > the default
         ({"label_noise_share": 0.5}, "label_noise_share"),
         ({"label_noise_share": True}, "label_noise_share"),
         ({"label_noise_share": 1.5}, "label_noise_share"),
@@ -516,6 +534,7 @@ def test_get_params_set_params_round_trip() -> None:
         "feature_widths": (255.0, None),
         "exact_features": (1,),
         "default_confidence_threshold": 0.8,
+        "min_confidence_threshold": 0.5,
         "max_confidence_threshold": 0.9,
         "label_noise_share": 0.9,
         "cv": 3,
@@ -624,15 +643,16 @@ def test_fit_never_crashes_on_tiny_datasets(kind: str, points: list, labels: lis
     seed=st.integers(0, 100),
     ceiling=st.sampled_from([1.0, 0.9, 0.6]),
     support=st.integers(0, 12),
+    floor=st.sampled_from([0.0, 0.4, 0.5]),
 )
 def test_boundary_thresholds_match_a_direct_count(
-    proba: list, seed: int, ceiling: float, support: int
+    proba: list, seed: int, ceiling: float, support: int, floor: float
 ) -> None:
     P = np.array(proba)
     P /= P.sum(axis=1, keepdims=True)
     y = np.random.default_rng(seed).integers(0, 3, len(P))
     names = ("a", "b", "c")
-    thresholds, errors = boundary_thresholds(P, y, names, 0.5, ceiling, support)
+    thresholds, errors = boundary_thresholds(P, y, names, 0.5, ceiling, support, floor)
     examples = np.bincount(y, minlength=3)
     for i in range(3):
         for j in range(3):
@@ -644,7 +664,7 @@ def test_boundary_thresholds_match_a_direct_count(
                 if {int(P[r].argmax()), int(y[r])} == {i, j}
             ]
             assert errors[(names[i], names[j])] == len(confs)
-            expected = float(np.mean(confs)) if confs else 0.5
+            expected = max(float(np.mean(confs)), floor) if confs else 0.5
             assert thresholds[(names[i], names[j])] == pytest.approx(expected)
 
 
