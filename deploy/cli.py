@@ -153,6 +153,18 @@ def cmd_robot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _log_to_file(given: str | None, default: Path, args: argparse.Namespace) -> None:
+    """The terminal belongs to the UI: the log goes to a file."""
+    log_file = Path(given or default)
+    log_file.parent.mkdir(parents=True, exist_ok=True)
+    logging.basicConfig(
+        filename=log_file,
+        level=getattr(logging, args.log_level.upper(), logging.INFO),
+        format=f"%(asctime)s {log_file.stem} %(levelname)s %(name)s: %(message)s",
+        datefmt="%H:%M:%S",
+    )
+
+
 def cmd_hub(args: argparse.Namespace) -> int:
     from deploy.report import print_summary
     from teacher_hub.node import HubConfig
@@ -163,15 +175,7 @@ def cmd_hub(args: argparse.Namespace) -> int:
     teacher = args.teacher or ""
     with_ui = (teacher or sc.teacher.kind) == "tui"
     if with_ui:
-        # the terminal belongs to the UI: the log goes to a file
-        log_file = Path(args.log_file or sc.data_path / "logs" / f"hub-{args.id}.log")
-        log_file.parent.mkdir(parents=True, exist_ok=True)
-        logging.basicConfig(
-            filename=log_file,
-            level=getattr(logging, args.log_level.upper(), logging.INFO),
-            format=f"%(asctime)s hub-{args.id} %(levelname)s %(name)s: %(message)s",
-            datefmt="%H:%M:%S",
-        )
+        _log_to_file(args.log_file, sc.data_path / "logs" / f"hub-{args.id}.log", args)
     else:
         setup_logging(f"hub-{args.id}", args.log_level)
     cfg = HubConfig(
@@ -190,11 +194,21 @@ def cmd_hub(args: argparse.Namespace) -> int:
 
 def cmd_teacher(args: argparse.Namespace) -> int:
     from teacher_hub.client import TeacherClientConfig, run
+    from teacher_hub.tui import run_attached_tui
 
     sc = scenario_from_args(args)
-    setup_logging(f"teacher-{args.name}", args.log_level)
-    cfg = TeacherClientConfig(sc, _network(args, sc), args.name, seed=args.teacher_seed)
-    summary = run(cfg, stop_on_signals())
+    if args.tui:
+        _log_to_file(args.log_file, sc.data_path / "logs" / f"teacher-{args.name}.log", args)
+    else:
+        setup_logging(f"teacher-{args.name}", args.log_level)
+    cfg = TeacherClientConfig(
+        sc,
+        _network(args, sc),
+        args.name,
+        seed=args.teacher_seed,
+        frontend="tui" if args.tui else "scripted",
+    )
+    summary = (run_attached_tui if args.tui else run)(cfg, stop_on_signals())
     print(json.dumps(summary))
     return 0
 
@@ -456,12 +470,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_hub)
 
     p = sub.add_parser(
-        "teacher", help="attach a scripted teacher (fast or human-like) to a session's hub"
+        "teacher",
+        help="attach a teacher to a session's hub: scripted (fast or human-like) or, with "
+        "--tui, a person at this terminal",
     )
     _scenario_arguments(p)
     p.add_argument("--name", required=True, help="the teacher's name, unique in the session")
     p.add_argument(
         "--teacher-seed", type=int, default=0, help="seed of its reaction times and mistakes"
+    )
+    p.add_argument(
+        "--tui",
+        action="store_true",
+        help="a person teaches through the terminal UI (docs/tui.md) instead of the script",
+    )
+    p.add_argument(
+        "--log-file",
+        default=None,
+        help="with --tui: where the log goes (default DATA_DIR/logs/teacher-NAME.log)",
     )
     add_session_arguments(p, with_session=False)
     p.set_defaults(func=cmd_teacher)

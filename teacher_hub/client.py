@@ -6,12 +6,13 @@ presence is a liveliness token, ``teacher/<name>``: when the process ends, or it
 goes, the hub gives the request it held to another teacher.
 
 This process runs the scripted teacher (teacher_hub.scripted) with the scenario's oracle,
-fast or human-like. What the scripted teacher reads of the hub is an :class:`OfferDesk`:
-the offered request, the world's clock and ground truth, and the robots' statuses. It
-watches the robots' autonomous actions itself (the hub's judging, teacher_hub.evaluation,
-fed the same messages) and corrects a wrong one it notices while it is free, as the hub's
-own scripted teacher does; the hub takes one correction per decision. Any other program
-can be a teacher the same way (docs/protocol.md, Teachers).
+fast or human-like, or a person at the terminal UI (teacher_hub.tui, ``--tui``). What
+either reads of the hub is an :class:`OfferDesk`: the offered request, the world's clock
+and ground truth, and the robots' statuses, behind the same small API as the hub core.
+It watches the robots' autonomous actions itself (the hub's judging,
+teacher_hub.evaluation, fed the same messages) so that a wrong one can be corrected, as
+at the hub; the hub takes one correction per decision. Any other program can be a
+teacher the same way (docs/protocol.md, Teachers).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from protocol.messages import (
     GroundTruth,
     Offer,
     OfferClosed,
+    Request,
     Status,
     TeacherReply,
     TeacherStatus,
@@ -48,9 +50,19 @@ from teacher_hub.scripted import ScriptedTeacher
 from teacher_hub.selection import PendingRequest
 from teacher_hub.views import Phase, RobotView
 
-__all__ = ["OfferDesk", "TeacherClient", "TeacherClientConfig", "run"]
+__all__ = [
+    "FRONTENDS",
+    "AttachedRuntime",
+    "OfferDesk",
+    "TeacherClient",
+    "TeacherClientConfig",
+    "run",
+]
 
 log = logging.getLogger(__name__)
+
+#: Who answers at an attached teacher: the scenario's scripted teacher, or a person.
+FRONTENDS = ("scripted", "tui")
 
 
 @dataclass(frozen=True)
@@ -61,8 +73,13 @@ class TeacherClientConfig:
     network: SessionConfig
     name: str
     seed: int = 0  # the teacher's own random draws (reaction times, mistakes)
+    frontend: str = "scripted"  # FRONTENDS
 
     def __post_init__(self) -> None:
+        if self.frontend not in FRONTENDS:
+            raise ConfigError(
+                "frontend", f"must be one of {', '.join(FRONTENDS)}, got {self.frontend!r}"
+            )
         try:
             check_id(self.name, "teacher name")
         except Exception as exc:
@@ -72,14 +89,27 @@ class TeacherClientConfig:
 
 
 class OfferDesk:
-    """What the scripted teacher works from when it is attached over the network: the
-    same small API as the hub core (``now``, ``pending``, ``select``, ``demonstrate``,
-    ...), backed by the offers made to it."""
+    """What a teacher attached over the network works from: the same small API as the
+    hub core (``now``, ``pending``, ``select``, ``demonstrate``, ``robots``, ...), backed
+    by the offers made to it. ``teacher`` is its frontend (scripted, or the terminal UI's
+    person), which the client calls as the hub calls its own."""
 
-    def __init__(self, scenario: Scenario, out: Outbox, reply_key: str) -> None:
+    def __init__(
+        self, scenario: Scenario, out: Outbox, reply_key: str, name: str, oracle: Any
+    ) -> None:
         self.scenario = scenario
         self.out = out
         self.reply_key = reply_key
+        self.name = name
+        self.oracle = oracle
+        self.teacher: Any = None
+        self.hub_id = ""  # the hub that makes the offers, once it has said so
+        self.hub_phase = ""
+        self.attached_teachers: tuple[str, ...] = ()  # every attached teacher, by the hub
+        self.offered: dict[str, str] = {}  # robot -> the other teacher holding its request
+        self.unacked: dict[str, Any] = {}  # acknowledgements go to the hub, not here
+        self.started_at: float | None = None
+        self.episode = 0
         self.now = 0.0
         self.truth: dict[str, Any] = {}
         self.truth_at: dict[str, float] = {}
@@ -89,15 +119,28 @@ class OfferDesk:
         self.busy_time = 0.0
         self.answers = 0
         self.corrections = 0
+        self.passes = 0
         self.phase = Phase.LEARNING  # as this teacher judges it (the hub has the last word)
         self.outcomes: dict[str, int] = {}
         self.waiting = 0  # other requests waiting, as of the latest offer
 
-    def offered(self, offer: Offer) -> None:
+    def offer_made(self, offer: Offer) -> None:
         self.offers[offer.robot_id] = offer
         self.waiting = offer.queue
         self.pending[offer.robot_id] = PendingRequest(
             offer.robot_id, offer.request_id, offer.opened_at, self.now, offer.confidence
+        )
+        view = self.robots[offer.robot_id]
+        view.request = Request(  # the request as the robot sent it, for the screen
+            offer.request_id,
+            True,
+            offer.reason,
+            offer.features,
+            offer.state,
+            offer.actions,
+            offer.proposed,
+            offer.confidence,
+            offer.opened_at,
         )
 
     def closed(self, msg: OfferClosed) -> bool:
@@ -108,7 +151,27 @@ class OfferDesk:
             return False
         del self.pending[msg.robot_id]
         self.offers.pop(msg.robot_id, None)
+        self._forget_request(msg.robot_id, msg.request_id)
         return True
+
+    def _forget_request(self, robot_id: str, request_id: int) -> None:
+        view = self.robots[robot_id]
+        if view.request is not None and view.request.request_id == request_id:
+            view.request = None
+
+    def hub_status(self, hub_id: str, status: TeacherStatus) -> None:
+        """The hub's word on the phase and on who else teaches what."""
+        self.hub_id = hub_id
+        self.hub_phase = status.phase
+        if status.phase in (Phase.EVALUATING, Phase.DONE):
+            self.phase = status.phase
+        self.attached_teachers = tuple(status.teachers)
+        self.offered = {rid: n for rid, n in status.held.items() if n != self.name}
+
+    @property
+    def local_queue(self) -> list[PendingRequest]:
+        """The requests offered to this teacher (the terminal UI's queue)."""
+        return list(self.pending.values())
 
     @property
     def queue_length(self) -> int:
@@ -130,6 +193,7 @@ class OfferDesk:
         self.offers.pop(robot_id, None)
         if held is None or held.request_id != request_id:
             return False
+        self._forget_request(robot_id, request_id)
         reply = TeacherReply("answer", robot_id, request_id, 0, action, seen_at)
         self.out.send(self.reply_key, reply, reliable=True)
         self.answers += 1
@@ -139,10 +203,25 @@ class OfferDesk:
     def corrections_enabled(self) -> bool:
         return self.phase == Phase.LEARNING and self.scenario.teacher.corrections
 
-    def correct(self, robot_id: str, decision_id: int, action: str) -> None:
+    def correct(self, robot_id: str, decision_id: int, action: str) -> bool:
+        """Send a correction; True (the hub refuses a second one of a decision and says
+        so in an OfferClosed, which the client logs)."""
         reply = TeacherReply("correct", robot_id, 0, decision_id, action)
         self.out.send(self.reply_key, reply, reliable=True)
         self.corrections += 1
+        return True
+
+    def pass_back(self, robot_id: str) -> bool:
+        """Give the request offered for ``robot_id`` back to the hub, for another teacher."""
+        held = self.pending.pop(robot_id, None)
+        self.offers.pop(robot_id, None)
+        if held is None:
+            return False
+        self._forget_request(robot_id, held.request_id)
+        reply = TeacherReply("pass", robot_id, held.request_id, 0, "")
+        self.out.send(self.reply_key, reply, reliable=True)
+        self.passes += 1
+        return True
 
     def add_busy(self, seconds: float) -> None:
         self.busy_time += max(0.0, seconds)
@@ -159,7 +238,10 @@ class TeacherClient:
         cfg: TeacherClientConfig,
         transport: Transport,
         clock: SimClock | None = None,
+        teacher: Any = None,
     ) -> None:
+        """``teacher``: the frontend (the terminal UI's person); default the scenario's
+        scripted teacher, which needs the scenario's oracle."""
         sc = cfg.scenario
         self.cfg = cfg
         self.keys = Keys(sc.session)
@@ -167,13 +249,18 @@ class TeacherClient:
         self.clock = clock or SimClock(math.inf)
         self.rejections = Rejections(f"teacher {cfg.name}")
         self.out = Outbox(transport, cfg.name, lambda: self.desk.now)
-        self.desk = OfferDesk(sc, self.out, self.keys.teacher_reply(cfg.name))
-        oracle = load_object(sc.teacher.oracle, "teacher.oracle")
-        self.teacher = ScriptedTeacher(sc.teacher, oracle, np.random.default_rng(cfg.seed))
+        oracle = load_object(sc.teacher.oracle, "teacher.oracle") if sc.teacher.oracle else None
+        self.desk = OfferDesk(sc, self.out, self.keys.teacher_reply(cfg.name), cfg.name, oracle)
+        if teacher is None:
+            if oracle is None:
+                raise ConfigError(
+                    "teacher.oracle", "a scripted teacher needs the scenario's oracle"
+                )
+            teacher = ScriptedTeacher(sc.teacher, oracle, np.random.default_rng(cfg.seed))
+        self.desk.teacher = teacher
         self.evaluation = Evaluation(
             sc, oracle, self.desk.robots, lambda *a, **k: None, self._judged
         )
-        self.hub_phase = ""
         self._handles: list[Closeable] = []
         self._inputs: dict[KeyKind, tuple[Any, Any]] = {
             KeyKind.CLOCK: (Clock, self._on_clock),
@@ -211,8 +298,12 @@ class TeacherClient:
         self._handles = []
 
     @property
+    def teacher(self) -> Any:
+        return self.desk.teacher
+
+    @property
     def done(self) -> bool:
-        return self.hub_phase == Phase.DONE
+        return self.desk.hub_phase == Phase.DONE
 
     def handle(self, key: str, payload: bytes) -> None:
         parsed = self.rejections.parse(self.keys, key)
@@ -231,6 +322,9 @@ class TeacherClient:
             self.rejections.reject(key, f"sender {env.sender!r} or time {env.time!r} refused")
             return
         self.desk.now = max(self.desk.now, env.time)
+        self.desk.episode = env.body.episode
+        if self.desk.started_at is None:
+            self.desk.started_at = self.desk.now
         self.evaluation.on_clock(self.desk.now, env.body.episode)
         self.desk.phase = self.evaluation.phase
         if not self.done:
@@ -278,53 +372,88 @@ class TeacherClient:
             return
         if isinstance(body, Offer):
             log.info("offered request %d of %s", body.request_id, body.robot_id)
-            self.desk.offered(body)
+            self.desk.offer_made(body)
             return
         if body.outcome == "refused":
             log.warning("hub refused reply for %s: %s", body.robot_id, body.reason)
+        elif body.outcome in ("expired", "withdrawn"):
+            log.info("request %d of %s %s", body.request_id, body.robot_id, body.outcome)
         if self.desk.closed(body) and body.outcome != "answered":
             self.teacher.on_request_closed(self.desk, body.robot_id, body.request_id)  # type: ignore[arg-type]
 
     def _on_hub_status(self, key: str, owner: str, env: Any) -> None:
         if env.sender == owner:
-            self.hub_phase = env.body.phase
+            self.desk.hub_status(owner, env.body)
 
     def summary(self) -> dict[str, Any]:
         return {
             "teacher": self.cfg.name,
-            "model": self.spec.model,
+            "model": self.spec.model if self.cfg.frontend == "scripted" else "person",
             "answers": self.desk.answers,
             "corrections": self.desk.corrections,
-            "wrong_labels": self.teacher.wrong_labels,
+            "passes": self.desk.passes,
+            "wrong_labels": getattr(self.teacher, "wrong_labels", None),
             "busy_time": self.desk.busy_time,
             "offers_closed": dict(self.desk.outcomes),
             "rejected": self.rejections.count,
         }
 
 
-def run(cfg: TeacherClientConfig, stop: threading.Event | None = None) -> dict[str, Any]:
-    """Attach to the session's hub and teach until ``stop`` or the hub's evaluation ends;
-    returns the teacher's own summary."""
-    stop = stop or threading.Event()
-    transport = ZenohTransport(cfg.network)
-    try:
-        client = TeacherClient(cfg, transport, SimClock(cfg.scenario.speed))
-        inbox = Inbox()
-        handles = [transport.subscribe(k, inbox.push) for k in client.subscriptions()]
-        client.attach()
-        log.info("teacher %s attached to session %s", cfg.name, cfg.scenario.session)
+class AttachedRuntime:
+    """One attached teacher on its own zenoh session: the client, its subscriptions, its
+    presence token and the loop step, as HubRuntime is for the hub (the terminal UI runs
+    either). ``close`` withdraws the token, so the hub re-offers what it held."""
+
+    def __init__(self, cfg: TeacherClientConfig, teacher: Any = None) -> None:
+        self.cfg = cfg
+        self.transport = ZenohTransport(cfg.network)
         try:
-            while not stop.is_set() and not client.done:
-                item = inbox.get(timeout=0.05)
-                if item is None:
-                    continue
-                client.handle(*item)
-                for key, payload in inbox.drain(1000):
-                    client.handle(key, payload)
-        finally:
-            client.close()
-            for h in handles:
-                h.close()
-        return client.summary()
+            self.client = TeacherClient(cfg, self.transport, SimClock(cfg.scenario.speed), teacher)
+            self.inbox = Inbox()
+            self._handles = [
+                self.transport.subscribe(k, self.inbox.push) for k in self.client.subscriptions()
+            ]
+            self.client.attach()
+        except BaseException:
+            self.transport.close()
+            raise
+        self.hub = self.client.desk
+        self.recovered = 0  # the hub re-offers; nothing is recovered here
+        log.info("teacher %s attached to session %s", cfg.name, cfg.scenario.session)
+
+    def step(self, wait: float) -> int:
+        """Handle every queued sample, waiting up to ``wait`` seconds for the first."""
+        item = self.inbox.get(timeout=wait)
+        if item is None:
+            return 0
+        self.client.handle(*item)
+        handled = 1
+        for key, payload in self.inbox.drain(1000):
+            self.client.handle(key, payload)
+            handled += 1
+        return handled
+
+    def report(self) -> dict[str, Any]:
+        return self.client.summary()
+
+    def close(self) -> dict[str, Any]:
+        summary = self.client.summary()
+        self.client.close()
+        for h in self._handles:
+            h.close()
+        self._handles = []
+        self.transport.close()
+        return summary
+
+
+def run(cfg: TeacherClientConfig, stop: threading.Event | None = None) -> dict[str, Any]:
+    """Attach the scripted teacher to the session's hub and teach until ``stop`` or the
+    hub's evaluation ends; returns the teacher's own summary."""
+    stop = stop or threading.Event()
+    runtime = AttachedRuntime(cfg)
+    try:
+        while not stop.is_set() and not runtime.client.done:
+            runtime.step(0.05)
     finally:
-        transport.close()
+        summary = runtime.close()
+    return summary

@@ -238,6 +238,10 @@ class HubRuntime:
                 handled += 1
         return handled
 
+    def report(self) -> dict[str, Any]:
+        """The session summary as of now (what a frontend returns when it quits)."""
+        return self.hub.summary()
+
     @property
     def finished(self) -> bool:
         """The evaluation is over, or the scenario's time limit is reached."""

@@ -5,6 +5,11 @@ fleet. The hub loop (``HubRuntime.step``, teacher_hub/node.py) runs from a timer
 UI's own thread, so the core stays single-threaded and every key acts on the state that
 was just drawn. The keys and what they do are in docs/tui.md and behind ``?``.
 
+``flexmlfd teacher SCENARIO --name NAME --tui`` is the same screen for a person attached
+to a running hub as one of its teachers (teacher_hub.client.AttachedRuntime): the hub
+offers that person one request at a time, ``x`` passes it back; reviewing and repairing
+demonstrations stays with the hub's own screen (only the hub may send those).
+
 Pause is hub-side: the hub holds a paused robot's request (it is neither suggested nor
 answerable) and corrects nothing of it; the robot itself is not told (there is no such
 message) — a waiting robot simply keeps waiting, an autonomous one keeps acting.
@@ -33,6 +38,7 @@ from textual.screen import ModalScreen
 from textual.widgets import Footer, Static
 
 from protocol.errors import FlexmlfdError
+from teacher_hub.client import AttachedRuntime, TeacherClientConfig
 from teacher_hub.core import HubCore
 from teacher_hub.node import HubConfig, HubRuntime
 from teacher_hub.oracles import consult
@@ -164,6 +170,7 @@ HELP = """\
   [b]← →[/b] or [b]h l[/b]      after c: pick an earlier / later autonomous action instead
   [b]Esc[/b]             cancel a correction
   [b]p[/b]               pause / resume the selected robot (the hub holds its request)
+  [b]x[/b]               attached to a hub: pass the selected robot's request back
   [b]o[/b]               show / hide the oracle's answer (the scenario's rules)
   [b]?[/b]               this help
   [b]q[/b]               quit: write the session summary; robots keep waiting
@@ -243,17 +250,24 @@ class TeacherApp(App[dict]):
         Binding("p", "pause", "pause/resume"),
         Binding("o", "hints", "oracle"),
         Binding("d", "demos", "demonstrations"),
+        Binding("x", "pass_back", "pass", show=False),
         Binding("q", "quit_hub", "quit"),
         Binding("ctrl+c", "quit_hub", "quit", show=False, priority=True),
         *(Binding(str(k), f"action_key({k})", show=False) for k in range(10)),
     ]
 
-    def __init__(self, runtime: HubRuntime, stop: threading.Event | None = None) -> None:
+    def __init__(
+        self, runtime: HubRuntime | AttachedRuntime, stop: threading.Event | None = None
+    ) -> None:
         super().__init__()
         self.runtime = runtime
-        self.hub: HubCore = runtime.hub
+        # the hub's own screen, or a person attached to a hub as one of its teachers (an
+        # OfferDesk with the hub core's API): the same keys, on what is offered to them
+        self.attached = isinstance(runtime, AttachedRuntime)
+        self.hub: HubCore = runtime.hub  # type: ignore[assignment]
         self.stop = stop or threading.Event()
-        self.teacher = HumanTeacher()
+        frontend = self.hub.teacher
+        self.teacher = frontend if isinstance(frontend, HumanTeacher) else HumanTeacher()
         self.hub.teacher = self.teacher
         sc = self.hub.scenario
         self.robot_ids: tuple[str, ...] = sc.robot_ids
@@ -288,20 +302,28 @@ class TeacherApp(App[dict]):
 
     def on_mount(self) -> None:
         self.query_one("#robots").border_title = "robots"
-        self.query_one(
-            "#queue"
-        ).border_title = f"requests · suggested order f(D) = {self.hub.scenario.teacher.selection}"
+        self.query_one("#queue").border_title = (
+            "requests offered to you (the hub allocates them)"
+            if self.attached
+            else f"requests · suggested order f(D) = {self.hub.scenario.teacher.selection}"
+        )
         self.query_one("#metrics").border_title = "teacher"
         self.query_one("#events").border_title = "recent"
         self.set_class(self.size.width < self.NARROW, "narrow")
         logging.getLogger("teacher_hub").addHandler(self._log_handler)
         self.set_interval(PUMP_PERIOD, self._pump)
         self.set_interval(RENDER_PERIOD, self.redraw)
-        rec = self.runtime.recovered
-        self.say(
-            f"hub {self.hub.hub_id} attached to session {self.hub.scenario.session}; "
-            f"recovered {rec} pending request(s). ? shows the keys",
-        )
+        if self.attached:
+            self.say(
+                f"teacher {self.runtime.cfg.name} attached to session "
+                f"{self.hub.scenario.session}: the hub offers you one request at a time, "
+                "x passes it back. ? shows the keys",
+            )
+        else:
+            self.say(
+                f"hub {self.hub.hub_id} attached to session {self.hub.scenario.session}; "
+                f"recovered {self.runtime.recovered} pending request(s). ? shows the keys",
+            )
         self.redraw()
 
     def on_resize(self, event: events.Resize) -> None:
@@ -357,8 +379,8 @@ class TeacherApp(App[dict]):
         if view.robot_id in self._teaching:
             return "being taught"
         holder = self.hub.offered.get(view.robot_id, LOCAL)
-        if view.robot_id in self.hub.pending and holder != LOCAL:
-            return f"with {holder}"  # an attached teacher holds its request
+        if holder != LOCAL:
+            return f"with {holder}"  # another teacher holds its request
         if view.robot_id in self.hub.pending:
             return "waiting"
         return MODE_NAMES.get(view.status.mode, view.status.mode)
@@ -366,7 +388,7 @@ class TeacherApp(App[dict]):
     # -- the hub loop -----------------------------------------------------------------------
     def _pump(self) -> None:
         if self.stop.is_set():
-            self.exit(self.hub.summary())
+            self.exit(self.runtime.report())
             return
         try:
             self.runtime.step(0)
@@ -556,10 +578,29 @@ class TeacherApp(App[dict]):
         self.push_screen(HelpScreen())
 
     def action_demos(self) -> None:
+        if self.attached:
+            self.say(
+                "demonstrations are reviewed and repaired at the hub's own screen or with "
+                "flexmlfd demos (only the hub may forget or relabel)",
+                "warning",
+            )
+            return
         self.push_screen(DemosScreen(self, self.selected))
 
+    def action_pass_back(self) -> None:
+        rid = self.selected
+        if not self.attached:
+            self.say("x passes a request back to the hub, for a teacher attached to it", "warning")
+            return
+        desk = self.runtime.hub
+        if not desk.pass_back(rid):  # type: ignore[union-attr]
+            self.say(f"robot {rid}'s request is not offered to you", "warning")
+            return
+        self.say(f"passed robot {rid}'s request back to the hub")
+        self.redraw()
+
     def action_quit_hub(self) -> None:
-        self.exit(self.hub.summary())
+        self.exit(self.runtime.report())
 
     # -- drawing ----------------------------------------------------------------------------
     def redraw(self) -> None:
@@ -610,7 +651,11 @@ class TeacherApp(App[dict]):
         learned = sum(1 for v in hub.robots.values() if v.learned_at is not None)
         t = Text()
         t.append("flexmlfd teacher", style="bold")
-        t.append(f" · hub {hub.hub_id} · session {sc.session} · scenario {sc.name}")
+        if self.attached:
+            t.append(f" · {self.runtime.cfg.name}, attached to hub {hub.hub_id or '?'}")
+            t.append(f" · session {sc.session} · scenario {sc.name}")
+        else:
+            t.append(f" · hub {hub.hub_id} · session {sc.session} · scenario {sc.name}")
         t.append(f" · t = {hub.now:.1f} s (sim) · episode {hub.episode}")
         t.append(f" · phase {hub.phase}", style="bold green" if hub.phase != "learning" else "")
         t.append(f" · learned {learned}/{len(hub.robots)}")
@@ -789,6 +834,8 @@ class TeacherApp(App[dict]):
         return f"the scenario's rules say {' or '.join(accepted)}"
 
     def _metrics(self) -> Text:
+        if self.attached:
+            return self._own_metrics()
         hub = self.hub
         s = hub.summary()["teacher"]
         demos = sum(v.demos for v in hub.robots.values())
@@ -814,6 +861,22 @@ class TeacherApp(App[dict]):
                 for seat in attached
             )
             t.append(f"\nalso teaching: {held}")
+        return t
+
+    def _own_metrics(self) -> Text:
+        """An attached teacher's own figures; the fleet's are the hub's."""
+        s = self.runtime.report()
+        elapsed = self.hub.now - (self.hub.started_at or 0.0)
+        busy = 100 * s["busy_time"] / elapsed if elapsed > 0 else 0.0
+        t = Text()
+        t.append(f"you: answers {s['answers']} · corrections {s['corrections']}")
+        t.append(f" · passed {s['passes']} · busy {busy:.0f}%")
+        ended = ", ".join(f"{k} {v}" for k, v in sorted(s["offers_closed"].items()))
+        if ended:
+            t.append(f" · offers ended: {ended}")
+        others = [n for n in self.hub.attached_teachers if n != self.runtime.cfg.name]  # type: ignore[attr-defined]
+        if others:
+            t.append(f"\nalso teaching: {', '.join(others)}")
         return t
 
 
@@ -988,6 +1051,17 @@ class DemosScreen(ModalScreen[None]):
 def run_tui(cfg: HubConfig, stop: threading.Event | None = None) -> dict:
     """Attach a hub with the terminal UI; returns the summary written when the teacher quits."""
     runtime = HubRuntime(cfg)
+    try:
+        TeacherApp(runtime, stop).run()
+    finally:
+        summary = runtime.close()
+    return summary
+
+
+def run_attached_tui(cfg: TeacherClientConfig, stop: threading.Event | None = None) -> dict:
+    """Attach the terminal UI to a running hub as one of its teachers; returns this
+    teacher's own summary (the fleet's is the hub's)."""
+    runtime = AttachedRuntime(cfg, HumanTeacher())
     try:
         TeacherApp(runtime, stop).run()
     finally:

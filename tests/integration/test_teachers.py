@@ -107,7 +107,12 @@ def test_two_attached_teachers_and_a_killed_one_gives_its_request_back(
     teachers = summary["teachers"]
     assert set(teachers) == {"ann", "bob"}
     assert teachers["bob"]["returned"] == 1 and not teachers["bob"]["online"]
-    assert teachers["ann"]["refused"] == 0 and teachers["ann"]["busy_share"] > 0
+    assert teachers["ann"]["busy_share"] > 0
+    # the one refusal an attached teacher may meet: its answer crossed the robot's
+    # withdrawal of the request (the robot stored nothing for it)
+    refusals = [line for line in processes.log("hub").splitlines() if "refused ann's" in line]
+    assert len(refusals) == teachers["ann"]["refused"], refusals
+    assert all("is not open (answered or withdrawn)" in line for line in refusals), refusals
     assert teachers["ann"]["return_on_effort"] > 0
     log_hub = processes.log("hub")
     assert "teacher bob left" in log_hub

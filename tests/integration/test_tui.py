@@ -26,10 +26,11 @@ from protocol.messages import Status, decode
 from protocol.scenario import Scenario, load_scenario
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
+from teacher_hub.client import AttachedRuntime, TeacherClientConfig
 from teacher_hub.node import HubConfig, HubConflictError, HubRuntime
-from teacher_hub.tui import RECENT_KEPT, HelpScreen, TeacherApp
+from teacher_hub.tui import RECENT_KEPT, HelpScreen, HumanTeacher, TeacherApp
 from teacher_hub.views import Phase
-from tests.fixtures.processes import REPO, Processes, free_port, wait_until
+from tests.fixtures.processes import REPO, Processes, exit_code, free_port, wait_until
 from tests.fixtures.tmux import Tmux, read_task1_request
 from world_sim.tasks.ballsort.oracles import task1
 from world_sim.tasks.ballsort.world import DEFAULT_RULES
@@ -562,6 +563,79 @@ def test_a_wrong_label_is_found_in_the_demonstrations_panel_and_forgotten(
 
 
 # -- small pieces, no processes ---------------------------------------------------------------
+
+
+def _decision_rows(path: Path) -> list[dict]:
+    rows = []
+    for line in path.read_text().splitlines() if path.exists() else ():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            break  # a line being written
+    return rows
+
+
+def test_a_person_attached_to_a_hub_teaches_through_the_same_screen(
+    tmp_path, session_name, processes, keys_without_idle_wait
+):
+    """The terminal UI as a teacher attached to a hub that has none of its own, beside a
+    scripted teacher attached the same way: the hub offers the person one request at a
+    time; x passes one back, which goes to the other teacher; the person teaches Task 1
+    by keys to the end of the evaluation, and the hub's summary has their figures."""
+    fleet = start_fleet(processes, tmp_path, session_name, world=True)
+    hub = processes.start("hub", "hub", TASK1, "--teacher", "none", "--quiet", *fleet.args)
+    processes.start("sam", "teacher", TASK1, "--name", "sam", *fleet.args)
+    net = SessionConfig(session=session_name, connect=(fleet.endpoint,), multicast=False)
+    cfg = TeacherClientConfig(fleet.scenario(), net, "pat", frontend="tui")
+    runtime = AttachedRuntime(cfg, HumanTeacher())
+    decisions = fleet.data / "decisions.jsonl"
+
+    def rows(kind: str) -> list[dict]:
+        return [r for r in _decision_rows(decisions) if r["kind"] == kind]
+
+    async def person() -> tuple[dict, dict]:
+        app = TeacherApp(runtime)
+        async with app.run_test(size=SIZE) as pilot:
+            outcomes = app.hub.outcomes  # type: ignore[attr-defined]
+            while not outcomes.get("passed"):  # a pass may cross the robot's withdrawal
+                assert await wait_for(pilot, lambda: bool(app.order()), 120), app.messages[-5:]
+                passed = app.order()[0]
+                await select(pilot, app, passed.robot_id)
+                ended = sum(outcomes.values())
+                await pilot.press("x")
+                assert "passed robot" in app.last_message, app.last_message
+                assert app.hub.pending.get(passed.robot_id) is None
+                assert await wait_for(pilot, lambda e=ended: sum(outcomes.values()) > e, 30)
+            await pilot.press("d")  # the demonstrations panel is the hub's
+            assert "only the hub may forget or relabel" in app.last_message
+
+            await teach_until(pilot, app, lambda: app.runtime.client.done, 400)
+            assert all(v.status and v.status.learned for v in app.hub.robots.values())
+            head = str(app.query_one("#head").render())
+            assert "pat, attached to hub hub" in head, head
+            await pilot.press("q")
+        assert app.return_value is not None
+        return app.return_value, {"rid": passed.robot_id, "request_id": passed.request_id}
+
+    try:
+        mine, passed = asyncio.run(person())
+    finally:
+        runtime.close()
+    assert mine["teacher"] == "pat" and mine["model"] == "person"
+    assert mine["offers_closed"]["passed"] == 1 and mine["answers"] >= 2
+    (row,) = rows("offer/passed")
+    assert (row["robot"], row["request_id"], row["teacher"]) == (*passed.values(), "pat")
+    assert exit_code(hub, 300) == 0, processes.log("hub")
+    answered = [(r["robot"], r["request_id"], r["teacher"]) for r in rows("offer/answered")]
+    once = [(rid, req) for rid, req, _ in answered]
+    assert len(once) == len(set(once)), "a request was answered twice"
+    assert (*passed.values(), "pat") not in answered  # passed back: sam's, or withdrawn
+    by_pat = sum(1 for *_, t in answered if t == "pat")
+    teachers = json.loads((fleet.data / "summary.json").read_text())["teachers"]
+    assert teachers["pat"]["answers"] == by_pat and teachers["pat"]["passes"] == 1
+    assert teachers["sam"]["answers"] == len(answered) - by_pat > 0
+    # a reply sent as its robot withdrew the request is refused, and counted so
+    assert by_pat <= mine["answers"] <= by_pat + teachers["pat"]["refused"]
 
 
 def test_teacher_choice_overrides_the_scenario(tmp_path):

@@ -141,13 +141,12 @@ def test_a_pass_goes_to_the_next_free_teacher_and_the_hub_frontend_keeps_off_hel
         assert hub.local_queue == [r for r in hub.queue if r.robot_id != held.robot_id]
         assert not hub.demonstrate(held.robot_id, held.request_id, "Wait")  # ann holds it
         assert hub.offered[held.robot_id] == "ann"
-        ann.desk.pending.clear()  # ann stops working on it and gives it back
-        ann.out.send(
-            keys.teacher_reply("ann"),
-            TeacherReply("pass", held.robot_id, held.request_id, 0, ""),
-        )
+        assert ann.desk.pass_back(held.robot_id)  # ann gives it back (the TUI's x)
+        assert not ann.desk.pending and ann.desk.robots[held.robot_id].request is None
+        assert not ann.desk.pass_back(held.robot_id)  # nothing more to pass
         session.pump()
         assert hub.offered.get(held.robot_id) is None  # nobody else is attached
+        assert ann.desk.outcomes == {"passed": 1}
         statuses = _listen(session, keys.teacher("hub"))
         bob = attach_teacher(session, "bob")
         session.pump()
