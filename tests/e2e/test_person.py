@@ -25,7 +25,7 @@ import pytest
 
 from protocol.scenario import Scenario, load_scenario
 from robot_agent.store import DemoStore
-from tests.fixtures.processes import REPO, exit_code, free_port, wait_until
+from tests.fixtures.processes import REPO, exit_code, free_port, jsonl_rows, wait_until
 from tests.fixtures.tmux import Tmux
 from world_sim.tasks.ballsort.oracles import task1
 from world_sim.tasks.ballsort.world import DEFAULT_RULES
@@ -162,16 +162,6 @@ def test_a_person_with_a_5_s_lag_teaches_task1_through_the_terminal(
     assert checked >= 10, checked
 
 
-def _decision_rows(path: Path) -> list[dict]:
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            break  # a line being written
-    return rows
-
-
 def test_two_people_and_a_scripted_teacher_attached_to_one_hub_answer_each_request_once(
     tmp_path, session_name, processes
 ):
@@ -215,7 +205,7 @@ def test_two_people_and_a_scripted_teacher_attached_to_one_hub_answer_each_reque
     finally:
         people["ann"].kill()
 
-    rows = _decision_rows(data / "decisions.jsonl")
+    rows = jsonl_rows(data / "decisions.jsonl")
     answered = [
         (r["robot"], r["request_id"], r["teacher"]) for r in rows if r["kind"] == "offer/answered"
     ]

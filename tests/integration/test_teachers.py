@@ -16,24 +16,12 @@ from pathlib import Path
 
 import pytest
 
-from tests.fixtures.processes import exit_code, free_port, wait_until
+from tests.fixtures.processes import exit_code, free_port, jsonl_rows, wait_until
 
 pytestmark = pytest.mark.integration
 
 TASK1 = "world_sim/tasks/ballsort/scenarios/task1.toml"
 LEASE = 10.0  # zenoh's default liveliness lease (s): a lost teacher is noticed within it
-
-
-def _rows(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            break  # a line being written
-    return out
 
 
 def _stored_requests(db: Path) -> int:
@@ -71,7 +59,7 @@ def test_two_attached_teachers_and_a_killed_one_gives_its_request_back(
     decisions = data / "decisions.jsonl"
 
     def offered_to(name: str) -> list[dict]:
-        return [r for r in _rows(decisions) if r["kind"] == "offer" and r["teacher"] == name]
+        return [r for r in jsonl_rows(decisions) if r["kind"] == "offer" and r["teacher"] == name]
 
     assert wait_until(lambda: offered_to("bob"), 90), processes.log("hub")
     held = offered_to("bob")[0]
@@ -90,7 +78,7 @@ def test_two_attached_teachers_and_a_killed_one_gives_its_request_back(
     assert exit_code(up, 60) == 0, processes.log("up")
     assert exit_code(ann, 30) == 0, processes.log("ann")
 
-    rows = _rows(decisions)
+    rows = jsonl_rows(decisions)
     answered = [
         (r["robot"], r["request_id"], r["teacher"]) for r in rows if r["kind"] == "offer/answered"
     ]

@@ -30,7 +30,7 @@ from teacher_hub.client import AttachedRuntime, TeacherClientConfig
 from teacher_hub.node import HubConfig, HubConflictError, HubRuntime
 from teacher_hub.tui import RECENT_KEPT, HelpScreen, HumanTeacher, TeacherApp
 from teacher_hub.views import Phase
-from tests.fixtures.processes import REPO, Processes, exit_code, free_port, wait_until
+from tests.fixtures.processes import REPO, Processes, exit_code, free_port, jsonl_rows, wait_until
 from tests.fixtures.tmux import Tmux, read_task1_request
 from world_sim.tasks.ballsort.oracles import task1
 from world_sim.tasks.ballsort.world import DEFAULT_RULES
@@ -565,16 +565,6 @@ def test_a_wrong_label_is_found_in_the_demonstrations_panel_and_forgotten(
 # -- small pieces, no processes ---------------------------------------------------------------
 
 
-def _decision_rows(path: Path) -> list[dict]:
-    rows = []
-    for line in path.read_text().splitlines() if path.exists() else ():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            break  # a line being written
-    return rows
-
-
 def test_a_person_attached_to_a_hub_teaches_through_the_same_screen(
     tmp_path, session_name, processes, keys_without_idle_wait
 ):
@@ -591,7 +581,7 @@ def test_a_person_attached_to_a_hub_teaches_through_the_same_screen(
     decisions = fleet.data / "decisions.jsonl"
 
     def rows(kind: str) -> list[dict]:
-        return [r for r in _decision_rows(decisions) if r["kind"] == kind]
+        return [r for r in jsonl_rows(decisions) if r["kind"] == kind]
 
     async def person() -> tuple[dict, dict]:
         app = TeacherApp(runtime)
