@@ -216,7 +216,13 @@ def test_two_people_and_a_scripted_teacher_attached_to_one_hub_answer_each_reque
     for name in ("ann", "bob", "cat"):
         mine = [a for a in answered if a[2] == name]
         assert mine and teachers[name]["answers"] == len(mine), (name, teachers)
-        assert teachers[name]["busy_share"] > 0 and teachers[name]["refused"] == 0
+        assert teachers[name]["busy_share"] > 0
+        # the one refusal a teacher may meet: its answer crossed the robot's withdrawal
+        refusals = [
+            line for line in processes.log("hub").splitlines() if f"refused {name}'s" in line
+        ]
+        assert len(refusals) == teachers[name]["refused"], refusals
+        assert all("is not open (answered or withdrawn)" in line for line in refusals), refusals
     for rid, r in summary["robots"].items():
         assert r["learned"], f"robot {rid} did not learn: {r}"
         with sqlite3.connect(data / f"robot-{rid}.sqlite") as con:
