@@ -201,13 +201,7 @@ def cmd_teacher(args: argparse.Namespace) -> int:
         _log_to_file(args.log_file, sc.data_path / "logs" / f"teacher-{args.name}.log", args)
     else:
         setup_logging(f"teacher-{args.name}", args.log_level)
-    cfg = TeacherClientConfig(
-        sc,
-        _network(args, sc),
-        args.name,
-        seed=args.teacher_seed,
-        frontend="tui" if args.tui else "scripted",
-    )
+    cfg = TeacherClientConfig(sc, _network(args, sc), args.name, seed=args.teacher_seed)
     summary = (run_attached_tui if args.tui else run)(cfg, stop_on_signals())
     print(json.dumps(summary))
     return 0

@@ -51,7 +51,6 @@ from teacher_hub.selection import PendingRequest
 from teacher_hub.views import Phase, RobotView
 
 __all__ = [
-    "FRONTENDS",
     "AttachedRuntime",
     "OfferDesk",
     "TeacherClient",
@@ -60,9 +59,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-#: Who answers at an attached teacher: the scenario's scripted teacher, or a person.
-FRONTENDS = ("scripted", "tui")
 
 
 @dataclass(frozen=True)
@@ -73,13 +69,8 @@ class TeacherClientConfig:
     network: SessionConfig
     name: str
     seed: int = 0  # the teacher's own random draws (reaction times, mistakes)
-    frontend: str = "scripted"  # FRONTENDS
 
     def __post_init__(self) -> None:
-        if self.frontend not in FRONTENDS:
-            raise ConfigError(
-                "frontend", f"must be one of {', '.join(FRONTENDS)}, got {self.frontend!r}"
-            )
         try:
             check_id(self.name, "teacher name")
         except Exception as exc:
@@ -386,13 +377,14 @@ class TeacherClient:
             self.desk.hub_status(owner, env.body)
 
     def summary(self) -> dict[str, Any]:
+        scripted = isinstance(self.teacher, ScriptedTeacher)  # else a person at the TUI
         return {
             "teacher": self.cfg.name,
-            "model": self.spec.model if self.cfg.frontend == "scripted" else "person",
+            "model": self.spec.model if scripted else "person",
             "answers": self.desk.answers,
             "corrections": self.desk.corrections,
             "passes": self.desk.passes,
-            "wrong_labels": getattr(self.teacher, "wrong_labels", None),
+            "wrong_labels": self.teacher.wrong_labels if scripted else None,
             "busy_time": self.desk.busy_time,
             "offers_closed": dict(self.desk.outcomes),
             "rejected": self.rejections.count,

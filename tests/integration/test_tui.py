@@ -576,7 +576,7 @@ def test_a_person_attached_to_a_hub_teaches_through_the_same_screen(
     hub = processes.start("hub", "hub", TASK1, "--teacher", "none", "--quiet", *fleet.args)
     processes.start("sam", "teacher", TASK1, "--name", "sam", *fleet.args)
     net = SessionConfig(session=session_name, connect=(fleet.endpoint,), multicast=False)
-    cfg = TeacherClientConfig(fleet.scenario(), net, "pat", frontend="tui")
+    cfg = TeacherClientConfig(fleet.scenario(), net, "pat")
     runtime = AttachedRuntime(cfg, HumanTeacher())
     decisions = fleet.data / "decisions.jsonl"
 
