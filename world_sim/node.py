@@ -222,11 +222,14 @@ class WorldNode:
             self.send_snapshot()
         if now >= self._next["clock"]:
             self._next["clock"] = now + spec.clock_period
-            self.out.send(
-                self.keys.clock,
-                Clock(self.cfg.speed, self.episode, self.rejections.count),
-                reliable=False,
-            )
+            self.send_clock(reliable=False)
+
+    def send_clock(self, reliable: bool) -> None:
+        self.out.send(
+            self.keys.clock,
+            Clock(self.cfg.speed, self.episode, self.rejections.count),
+            reliable=reliable,
+        )
 
     def _send_obs(self, rid: str) -> None:
         """Publish an observation and remember the ground truth it was taken in."""
@@ -312,6 +315,10 @@ def run(cfg: WorldConfig, stop: threading.Event | None = None) -> None:
                     break
                 node.handle(*item)
             node.step(clock_file)
+        if node.time >= sc.stop.max_sim_time:
+            # the last tick may fall between clock periods: without this one a hub on
+            # another host never sees the limit reached and waits for a world that is gone
+            node.send_clock(reliable=True)
         token.close()
         node.close()
     clock_file.remove()  # a clean stop: the next world starts a new clock
