@@ -52,6 +52,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/viewer_bench.py
 	$(BIN)/python benchmarks/scale_bench.py
 	$(BIN)/python benchmarks/decision_bench.py
+	$(BIN)/python benchmarks/mesh_bench.py --plot docs/img/performance_mesh.png
 
 clean:
 	rm -rf $(VENV) .pytest_cache
