@@ -43,6 +43,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import signal
 import statistics
@@ -343,6 +344,7 @@ def run_mesh(cfg: MeshConfig, say=print) -> dict[str, Any]:
         died = {n: p.returncode for n, p in procs.items() if p.poll() not in (None, 0)}
         died = {n: rc for n, rc in died.items() if not (n in stopped and rc in STOPPED_BY_SIGINT)}
         tracebacks = sorted(name for name in procs if "Traceback" in _log(logs, name))
+        stopped_at = re.search(r"world stopped at t=([0-9.]+)", _log(logs, "world"))
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     probe_data = json.loads(probe_path.read_text()) if probe_path.exists() else {"latency": {}}
     return report_of(
@@ -358,7 +360,10 @@ def run_mesh(cfg: MeshConfig, say=print) -> dict[str, Any]:
         died,
         tracebacks,
         window_t0 - watch.t0,
-    ) | {"hub_stopped_itself": hub_stopped_itself}
+    ) | {
+        "hub_stopped_itself": hub_stopped_itself,
+        "world_stopped_at": float(stopped_at[1]) if stopped_at else None,
+    }
 
 
 def _host_figures(

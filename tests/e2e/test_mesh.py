@@ -35,7 +35,7 @@ def test_twenty_robots_on_two_hosts_learn_through_a_mesh_of_routers(tmp_path):
     assert report["ended_in_time"], "the window did not end"
     # the world's last clock reached the hub on another router: it ended the session
     assert report["hub_stopped_itself"], "the hub did not see the time limit"
-    assert report["sim_time"] >= WINDOW - 1, report["sim_time"]
+    assert report["world_stopped_at"] >= WINDOW, report["world_stopped_at"]
     # every answer crossed the mesh and was stored by its robot; nothing was rejected
     assert report["demos_not_stored"] == {}
     assert report["rejected"] == 0 and report["probe_rejected"] == 0
