@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import shutil
 import signal
@@ -63,6 +62,7 @@ for entry in (REPO, REPO / "benchmarks"):
         sys.path.insert(0, str(entry))
 
 import numpy as np  # noqa: E402
+import psutil  # noqa: E402
 from _common import (  # noqa: E402
     RESULTS_DIR,
     console,
@@ -85,6 +85,7 @@ from protocol.session import SessionConfig  # noqa: E402
 from protocol.transport import Inbox, ZenohTransport  # noqa: E402
 from robot_agent.fit_pool import POOL_ENV  # noqa: E402
 from tests.fixtures.netns import Host, Lab, NetnsError, ip  # noqa: E402
+from tests.fixtures.processes import wait_until  # noqa: E402
 
 RESULTS = RESULTS_DIR / "mesh.json"
 PLOT = REPO / "docs/img/performance_mesh.png"
@@ -98,7 +99,8 @@ PROBE_WARMUP = 20  # first samples per sender left out (session and route set-up
 CDF_POINTS = 101  # quantiles of each sender's latency kept for the plot
 SAMPLE_PERIOD = 2.0  # seconds between CPU and memory samples of every host
 HUB_HOST = "hub"
-STOPPED_BY_SIGINT = (130, -signal.SIGINT)  # exit codes of a process this script stopped
+SIGNALLED = ("hub", "probe-recv")  # the processes this script may stop with SIGINT
+STOPPED_BY_SIGINT = (130, -signal.SIGINT)  # their exit codes when it did
 FEATURES = ("d1", "d2", "d3", "a1", "a2", "a3", "mybeacon", "n1", "n2", "n3")
 ACTIONS = ("Forward", "Left", "Right", "Search", "Stop")
 
@@ -192,7 +194,6 @@ class HostWatch:
         self._cpu: dict[str, dict[int, float]] = {name: {} for name in hosts}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="host-watch", daemon=True)
-        self._tick = _clock_ticks()
         self.t0 = time.monotonic()  # samples' times count from here
 
     def start(self) -> HostWatch:
@@ -219,7 +220,7 @@ class HostWatch:
                 continue
             rss = 0.0
             for pid in pids:
-                stat = _proc_stat(pid, self._tick)
+                stat = _proc_stat(pid)
                 if stat is not None:
                     self._cpu[name][pid] = stat[0]
                     rss += stat[1]
@@ -227,34 +228,20 @@ class HostWatch:
         self.samples.append(row)
 
 
-def _clock_ticks() -> int:
-    return os.sysconf("SC_CLK_TCK")
-
-
-def _proc_stat(pid: int, tick: int) -> tuple[float, float] | None:
+def _proc_stat(pid: int) -> tuple[float, float] | None:
     """(CPU seconds, RSS in MB) of a process, None if it is gone."""
     try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        with open(f"/proc/{pid}/statm") as f:
-            resident = int(f.read().split()[1])
-    except (OSError, IndexError, ValueError):
+        proc = psutil.Process(pid)
+        with proc.oneshot():
+            cpu = proc.cpu_times()
+            return cpu.user + cpu.system, proc.memory_info().rss / 2**20
+    except psutil.Error:
         return None
-    return (int(fields[11]) + int(fields[12])) / tick, resident * 4096 / 2**20
 
 
 def _log(logs: Path, name: str) -> str:
     path = logs / f"{name}.log"
     return path.read_text(errors="replace") if path.exists() else ""
-
-
-def _wait(predicate, timeout: float, period: float = 0.2) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(period)  # polling a condition with a deadline
-    return predicate()
 
 
 def run_mesh(cfg: MeshConfig, say=print) -> dict[str, Any]:
@@ -287,7 +274,7 @@ def run_mesh(cfg: MeshConfig, say=print) -> dict[str, Any]:
             args += ["--no-multicast", "--listen", f"tcp/{host.ip}:{PORT}"]
             args += ["--connect", connect] if connect else []
             start(name, host, str(FLEXMLFD), *args)
-            if not _wait(lambda: host.can_connect(host.ip, PORT), 30):
+            if not wait_until(lambda: host.can_connect(host.ip, PORT), 30, 0.2):
                 raise RuntimeError(f"{name} does not listen:\n{_log(logs, name)}")
 
         def client(name: str, host: Host, command: str, *args: str, env: str = "") -> None:
@@ -321,18 +308,21 @@ def run_mesh(cfg: MeshConfig, say=print) -> dict[str, Any]:
             seed = ("--teacher-seed", str(i))
             client(f"teacher-t{i}", hub_host, "teacher", "--name", f"t{i}", *seed)
         client("world", hub_host, "world")
-        started = _wait(lambda: "running at speed" in _log(logs, "world"), 300)
+        started = wait_until(lambda: "running at speed" in _log(logs, "world"), 300, 0.2)
         ready_s = time.monotonic() - t0
         if not started:
             raise RuntimeError(f"the world never started:\n{_log(logs, 'world')[-2000:]}")
         say(f"all robots ready in {ready_s:.1f} s; learning for at most {cfg.window:g} sim s")
         window_t0 = time.monotonic()
+
         # the hub ends the run when every robot learned and was evaluated; the world
         # when the window is over (the hub then stops on a signal, writing its summary)
-        over = lambda: procs["hub"].poll() is not None or procs["world"].poll() is not None  # noqa: E731
-        finished = _wait(over, 3 * cfg.window / cfg.speed + 300, 1.0)
+        def over() -> bool:
+            return procs["hub"].poll() is not None or procs["world"].poll() is not None
+
+        finished = wait_until(over, 3 * cfg.window / cfg.speed + 300, 1.0)
         window_s = time.monotonic() - window_t0
-        hub_stopped_itself = _wait(lambda: procs["hub"].poll() is not None, 10)
+        hub_stopped_itself = wait_until(lambda: procs["hub"].poll() is not None, 10, 0.2)
         if not hub_stopped_itself:
             procs["hub"].send_signal(signal.SIGINT)
             procs["hub"].wait(60)
@@ -340,9 +330,8 @@ def run_mesh(cfg: MeshConfig, say=print) -> dict[str, Any]:
         tx = {name: sum(host.tx_bytes().values()) for name, host in hosts.items()}
         procs["probe-recv"].send_signal(signal.SIGINT)
         procs["probe-recv"].wait(30)
-        stopped = {"hub": procs["hub"].returncode, "probe-recv": procs["probe-recv"].returncode}
         died = {n: p.returncode for n, p in procs.items() if p.poll() not in (None, 0)}
-        died = {n: rc for n, rc in died.items() if not (n in stopped and rc in STOPPED_BY_SIGINT)}
+        died = {n: rc for n, rc in died.items() if not (n in SIGNALLED and rc in STOPPED_BY_SIGINT)}
         tracebacks = sorted(name for name in procs if "Traceback" in _log(logs, name))
         stopped_at = re.search(r"world stopped at t=([0-9.]+)", _log(logs, "world"))
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
