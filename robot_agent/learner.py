@@ -611,7 +611,8 @@ class CBALearner(BaseEstimator):
     Thresholds, recomputed from the data by every ``fit``:
 
     - distance: ``distance_multiplier`` times the mean nearest-neighbour distance among the
-      distinct demonstrated states (KD-tree), never below ``min_distance_threshold``.
+      distinct demonstrated states (KD-tree), never below ``min_distance_threshold`` and,
+      if set, never above ``max_distance_threshold``.
       Every feature counts, in units of its width: ``feature_widths`` (the scenario's
       declared ranges, high - low), else its spread in the data, else 1 while it has
       been constant. Declared widths keep the gate's units fixed as data arrive, and the
@@ -624,6 +625,11 @@ class CBALearner(BaseEstimator):
       different situation (a teammate more at the robot's beacon), which a distance
       scaled by their spread or width would call near; the mean nearest-neighbour
       distance is then taken among states that share their exact values.
+      ``max_distance_threshold`` (None: the method as published) is a ceiling in those
+      declared widths: where the data sit in separate clusters (a ball's colour by flag
+      combination), the mean nearest-neighbour distance is pulled up by the steps
+      between clusters, and 3 times it exceeds one step (a flag flip is 1.0, a ball's
+      arrival about 0.8), so an unseen combination would be called near.
     - confidence: ``cv``-fold stratified out-of-fold probabilities (shuffled with
       ``random_state``) of the same classifier (for ``"svm"``, those its calibration
       computes anyway: ``cv`` + 1 SVC fits per re-learn); per boundary, the mean confidence of the
@@ -678,6 +684,7 @@ class CBALearner(BaseEstimator):
         classifier: str | Any = "svm",
         distance_multiplier: float = 3.0,
         min_distance_threshold: float = 0.05,
+        max_distance_threshold: float | None = None,
         feature_widths: Sequence[float | None] | None = None,
         exact_features: Sequence[int] = (),
         default_confidence_threshold: float = 0.7,
@@ -695,6 +702,7 @@ class CBALearner(BaseEstimator):
         self.classifier = classifier
         self.distance_multiplier = distance_multiplier
         self.min_distance_threshold = min_distance_threshold
+        self.max_distance_threshold = max_distance_threshold
         self.feature_widths = feature_widths
         self.exact_features = exact_features
         self.default_confidence_threshold = default_confidence_threshold
@@ -725,6 +733,16 @@ class CBALearner(BaseEstimator):
         floor = self.min_distance_threshold
         if not (isinstance(floor, Real) and not isinstance(floor, bool) and 0 <= floor < 1):
             raise ConfigError("min_distance_threshold", f"must be in [0, 1), got {floor!r}")
+        ceiling = self.max_distance_threshold
+        if ceiling is not None and not (
+            isinstance(ceiling, Real)
+            and not isinstance(ceiling, bool)
+            and floor < ceiling < math.inf
+        ):
+            raise ConfigError(
+                "max_distance_threshold",
+                f"must be None or a finite number above min_distance_threshold, got {ceiling!r}",
+            )
         widths = self.feature_widths
         if widths is not None:
             entries = list(widths) if isinstance(widths, Sequence | np.ndarray) else [widths]
@@ -890,6 +908,10 @@ class CBALearner(BaseEstimator):
             float(self.distance_multiplier) * self.mean_nn_distance_,
             float(self.min_distance_threshold),
         )
+        if self.max_distance_threshold is not None:
+            self.distance_threshold_ = min(
+                self.distance_threshold_, float(self.max_distance_threshold)
+            )
         # every demonstration with its label, repeats included (neighbour_labels)
         labelled = (NearestIndex(Xd), np.array(labels, dtype=str))
         # mislabels stay in the distance index; the classifier and its thresholds are
