@@ -204,6 +204,27 @@ def test_the_gate_does_not_shrink_below_the_floor_as_noisy_readings_pile_up() ->
     assert far(floored) < 0.002
 
 
+def test_a_ceiling_calls_an_unseen_combination_of_clusters_novel() -> None:
+    """One demonstration per (colour, flag) cluster: the mean nearest-neighbour distance
+    is the step between clusters (0.8-1 widths), so 3 times it also covers a red ball
+    with the flag set, never shown. Half a width as the ceiling asks there, and still
+    acts on a noisy reading of a cluster it knows."""
+    X = [[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [200.0, 40.0, 40.0, 0.0], [40, 60, 200, 0]]
+    y = ["Wait", "Wait", "SortLeft", "SortRight"]
+    widths = [255.0, 255.0, 255.0, 1.0]
+    bare = CBALearner("gmm", feature_widths=widths, random_state=0).fit(X, y)
+    capped = CBALearner(
+        "gmm", feature_widths=widths, max_distance_threshold=0.5, random_state=0
+    ).fit(X, y)
+    assert bare.distance_threshold_ > 2.0
+    assert capped.distance_threshold_ == 0.5
+    unseen = [200.0, 40.0, 40.0, 1.0]
+    assert 0.5 < bare.decide(unseen).distance < bare.distance_threshold_  # 0.82: no ball
+    assert bare.decide(unseen).reason is not Reason.FAR_FROM_DATA
+    assert capped.decide(unseen).reason is Reason.FAR_FROM_DATA
+    assert capped.decide([210.0, 40.0, 40.0, 0.0]).distance <= 0.5
+
+
 def test_declared_widths_set_the_distance_units() -> None:
     X = np.array([[0.0, 0.0], [0.0, 1.0], [100.0, 0.0], [100.0, 1.0]])
     y = ["a", "a", "b", "b"]
@@ -507,6 +528,9 @@ def test_decide_before_fit_and_bad_states() -> None:
         ({"label_noise_share": 1.5}, "label_noise_share"),
         ({"min_distance_threshold": -0.1}, "min_distance_threshold"),
         ({"min_distance_threshold": 1.0}, "min_distance_threshold"),
+        ({"max_distance_threshold": 0.05}, "max_distance_threshold"),  # not above the floor
+        ({"max_distance_threshold": math.inf}, "max_distance_threshold"),
+        ({"max_distance_threshold": True}, "max_distance_threshold"),
         ({"cv": 1}, "cv"),
         ({"cv": True}, "cv"),
         ({"random_state": "seed"}, "random_state"),
@@ -531,6 +555,7 @@ def test_get_params_set_params_round_trip() -> None:
         "classifier": "gmm",
         "distance_multiplier": 2.5,
         "min_distance_threshold": 0.05,
+        "max_distance_threshold": 0.5,
         "feature_widths": (255.0, None),
         "exact_features": (1,),
         "default_confidence_threshold": 0.8,
