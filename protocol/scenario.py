@@ -462,11 +462,12 @@ SELECTIONS = (
 class TeacherSpec:
     """The teacher at the hub: scripted (an oracle) or a person; timing in sim seconds.
 
-    ``model`` sets the scripted teacher's defaults: ``fast`` answers in 1-2 s from what it
-    sees as it answers, and never errs; ``human`` behaves like a person (docs/scenarios.md):
-    it reads the request's state when it starts to look, answers after a lognormal
+    ``model`` sets the scripted teacher's defaults: ``fast`` answers in 1-2 s and never
+    errs; ``human`` behaves like a person (docs/scenarios.md): it answers after a lognormal
     reaction time (median 4 s, p95 10 s) that grows with the queue, and gives a wrong label
-    with probability ``mistake_rate``. A field given in the scenario overrides the model's.
+    with probability ``mistake_rate``. Both read the request's state when they start to
+    look, so the answer labels the state the robot asked about. A field given in the
+    scenario overrides the model's.
     """
 
     kind: str = "scripted"
@@ -528,7 +529,9 @@ TEACHER_MODELS: dict[str, dict[str, Any]] = {
         "notice_delay": 0.5,
         "mistake_rate": 0.0,
         "queue_slowdown": 0.0,
-        "look": "answer",
+        # the state asked about: a passing one (a ball rolling in takes about a second)
+        # answered as it looks by then would never be labelled, and asked about forever
+        "look": "start",
     },
     "human": {
         # lognormal, median 4 s and p95 10 s: mean 4.67 s, sd 2.82 s

@@ -3,8 +3,8 @@
 It serves one robot at a time: picks a pending request with the hub's selection
 function, takes a sampled response time (simulation seconds, longer with a longer
 queue for the human-like model) and demonstrates the oracle's action for the state it
-judged: the one it sees as it answers (``look = "answer"``, the fast model) or the one it
-read when it started to look (``"start"``, a person). With ``mistake_rate`` it names a
+judged: the one it read when it started to look (``look = "start"``, both models), or
+the one it sees as it answers (``"answer"``). With ``mistake_rate`` it names a
 wrong action instead. When no request is pending it watches autonomous actions: a wrong
 one that finishes while it is free is corrected after ``notice_delay`` (plus a sampled
 correction time); mistakes made while it is busy with another robot go unnoticed.

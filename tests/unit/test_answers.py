@@ -104,3 +104,42 @@ def test_every_label_the_scripted_teacher_stores_matches_the_stored_state(tmp_pa
                 assert demo.action == task1(rid, truth, {}), (rid, demo)
     finally:
         s.close()
+
+
+def test_the_fast_teacher_labels_a_passing_state_it_was_asked_about(tmp_path, monkeypatch):
+    """Task 2: after a sort the head is empty for about a second while the next ball
+    rolls in (no ball, more waiting), longer than ``ask_after``. The fast teacher reads
+    the state when it starts to look, so that state is labelled (Wait) and stops being
+    asked about. Read as it answers (``look = "answer"``), the ball has arrived, the
+    answer names the settled state, and the robots asked about a passing state 6-8
+    times each (seeds 3 and 4, against 2)."""
+    from protocol.scenario import load_scenario
+    from robot_agent.requests import RequestLifecycle
+
+    opened: list[tuple[str, tuple[float, ...]]] = []
+    open_request = RequestLifecycle.open
+
+    def spy(self, decision, state, now, **kw):
+        opened.append((self.rid, tuple(state.tolist())))
+        return open_request(self, decision, state, now, **kw)
+
+    monkeypatch.setattr(RequestLifecycle, "open", spy)
+    sc = load_scenario(
+        "world_sim/tasks/ballsort/scenarios/task2-shared.toml", data_dir=str(tmp_path), seed=3
+    )
+    assert sc.teacher.model == "fast" and sc.teacher.look == "start"
+    s = memory_session(tmp_path, sc)
+    try:
+        assert s.run_until(lambda: s.hub.phase == "done", max_sim_time=2400), s.hub.summary()
+        for rid in sc.robot_ids:
+            empty = sc.state_names(rid).index("Empty")
+
+            def passing(state: tuple[float, ...], empty: int = empty) -> bool:
+                return sum(state[:3]) == 0 and state[empty] == 0.0
+
+            asked = [st for r, st in opened if r == rid and passing(st)]
+            labels = {d.action for d in s.robots[rid].store.all() if passing(d.state)}
+            assert 1 <= len(asked) <= 3, (rid, asked)
+            assert labels == {"Wait"}, (rid, labels)
+    finally:
+        s.close()
