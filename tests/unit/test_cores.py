@@ -476,8 +476,13 @@ def test_a_confident_send_of_nothing_new_asks_instead(tmp_path):
         x = agent.state.copy()
         assert x[names.index("Empty")] == x[names.index("Empty_sent")], "nothing new"
         rng = np.random.default_rng(0)
-        X = np.vstack([x + rng.normal(0, 2, (8, 6)), x + 120 + rng.normal(0, 2, (8, 6))])
-        y = ["SendEmpty"] * 8 + ["Wait"] * 8
+        # SendEmpty with these flags whatever the head shows (none, red, blue, yellow):
+        # a ball rolls in while the robot waits, and Task 2's distance ceiling (half a
+        # declared width) would call the new reading far from a cluster at no ball only
+        heads = np.repeat([[0.0, 0, 0], [200, 50, 45], [40, 70, 205], [210, 190, 50]], 4, axis=0)
+        send = np.hstack([heads + rng.normal(0, 2, (16, 3)), np.tile(x[3:], (16, 1))])
+        X = np.vstack([send, x + 120 + rng.normal(0, 2, (16, 6))])
+        y = ["SendEmpty"] * 16 + ["Wait"] * 16
         agent.learner.fit_now(X, y)  # confident in SendEmpty here
         agent.X, agent.y = list(X), y
         assert agent.learner.current.decide(agent.state).autonomous
