@@ -3,8 +3,9 @@
 It serves one robot at a time: picks a pending request with the hub's selection
 function, takes a sampled response time (simulation seconds, longer with a longer
 queue for the human-like model) and demonstrates the oracle's action for the state it
-judged: the one it read when it started to look (``look = "start"``, both models), or
-the one it sees as it answers (``"answer"``). With ``mistake_rate`` it names a
+judged: the one it read when it started to look (``look = "start"``, both models; it
+waits for ground truth at least as new as the request), or the one it sees as it
+answers (``"answer"``). With ``mistake_rate`` it names a
 wrong action instead. When no request is pending it watches autonomous actions: a wrong
 one that finishes while it is free is corrected after ``notice_delay`` (plus a sampled
 correction time); mistakes made while it is busy with another robot go unnoticed.
@@ -13,6 +14,7 @@ correction time); mistakes made while it is busy with another robot go unnoticed
 from __future__ import annotations
 
 import logging
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -32,6 +34,7 @@ class _Job:
     started_at: float
     done_at: float
     request_id: int = 0
+    opened_at: float = 0.0  # sim time the robot opened the request
     decision_id: int = 0
     action: str = ""
     # what a teacher that reads when it starts to look saw: truth and state, and when
@@ -64,6 +67,9 @@ class ScriptedTeacher:
 
     def tick(self, hub: HubCore) -> None:
         now = hub.now
+        job = self.job
+        if job is not None and job.kind == "request" and job.seen is None and self._at_start:
+            job.seen = self._look(hub, job.robot_id, since=job.opened_at)
         if self.job is not None and now >= self.job.done_at:
             self._finish(hub)
         if self.job is None:
@@ -88,13 +94,21 @@ class ScriptedTeacher:
             hub.correct(job.robot_id, job.decision_id, job.action)
         hub.publish_teacher_status()
 
-    def _look(self, hub: HubCore, rid: str) -> tuple[dict, dict[str, float], float] | None:
+    @property
+    def _at_start(self) -> bool:
+        return self.spec.look == "start"
+
+    def _look(
+        self, hub: HubCore, rid: str, since: float = -math.inf
+    ) -> tuple[dict, dict[str, float], float] | None:
         """The newest truth about the robot, its state, and the sim time of that truth: the
         answer labels the robot's state as of then, which is the state the truth describes
         (the world publishes truth in a step with observations; not every observation
-        step has truth, so the answer's send time may be a newer state's)."""
+        step has truth, so the answer's send time may be a newer state's). None while the
+        newest truth is older than ``since``: truth from before the request may describe
+        a world that has changed since (a lamp switched by the robot's last action)."""
         truth = hub.truth.get(rid)
-        if truth is None:
+        if truth is None or hub.truth_at.get(rid, -math.inf) < since:
             return None
         return dict(truth), hub.robots[rid].state_dict(), hub.truth_at.get(rid, hub.now)
 
@@ -115,15 +129,16 @@ class ScriptedTeacher:
             waiting = max(0, hub.queue_length - 1)
             slower = 1.0 + self.spec.queue_slowdown * waiting
             duration = self.spec.response_time.sample(self.rng) * slower
-            seen = self._look(hub, req.robot_id) if self.spec.look == "start" else None
             self.job = _Job(
                 req.robot_id,
                 "request",
                 now,
                 now + duration,
                 request_id=req.request_id,
-                seen=seen,
+                opened_at=req.opened_at,
             )
+            if self._at_start:
+                self.job.seen = self._look(hub, req.robot_id, since=req.opened_at)
         elif self.mistakes and self.mistakes[0].noticed_at <= now:
             m = self.mistakes.popleft()
             if not hub.corrections_enabled:
