@@ -119,6 +119,18 @@ def test_a_forged_envelope_time_neither_moves_nor_skews_the_robots_clock():
     assert SimClock(math.inf).limit() == MAX_SIM_TIME
 
 
+def test_messages_queued_through_a_partition_do_not_make_the_world_look_forged():
+    """After a partition the messages sent before it arrive first; each is the newest
+    accepted, but the world has run on meanwhile, and its current time stays admitted."""
+    wall = [0.0]
+    clock = SimClock(speed=20.0, wall=lambda: wall[0])
+    assert clock.accept(8.4)
+    wall[0] += 5.0  # cut off for 5 wall seconds: the world is at about 108 now
+    assert clock.accept(8.5)  # queued before the cut, delivered after it
+    assert clock.accept(108.0) and clock.now == 108.0
+    assert not clock.accept(108.0 + 2 * 20.0 * 5.0 + 5.0 + 1.0)  # still bounded
+
+
 def test_a_forged_time_on_an_observation_is_rejected_by_the_robot(session):
     agent, keys = session.robots["A"].agent, Keys(session.scenario.session)
     now, before = agent.now, agent.rejections.count
