@@ -199,6 +199,12 @@ def aggregate(name: str, trials: list[dict[str, Any]]) -> dict[str, Any]:
             (r.get("hovering_requests", 0) for t in trials for r in t.get("robots", {}).values()),
             default=0,
         ),
+        # requests the robot withdrew (it became confident first), and of those the ones
+        # its teacher still answered (late answers, stored and not executed)
+        "withdrawn_requests": _mean_sd(
+            _per_robot(trials, lambda r: r.get("withdrawn_requests", 0))
+        ),
+        "late_answers": _mean_sd(_per_robot(trials, lambda r: r.get("late_answers", 0))),
         # where the requests go: per robot, by the robot's reason for asking, and how
         # many of the answers named the action the robot had proposed
         "requests_by_reason": _by_reason(trials, "requests_by_reason"),
@@ -233,8 +239,8 @@ def markdown(rows: list[dict[str, Any]], cfg: ExperimentConfig, command: str) ->
         "",
         "| scenario | completed | requested demos | corrections | learning time (s) |"
         " coordination msgs / eval episode | eval accuracy (%) | wrong labels given |"
-        " wrong labels stored | hovering requests (max) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        " wrong labels stored | hovering requests (max) | withdrawn requests (answered late) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
@@ -242,7 +248,8 @@ def markdown(rows: list[dict[str, Any]], cfg: ExperimentConfig, command: str) ->
             f" | {_fmt(r['corrections'])} | {_fmt(r['learning_time'], 0)}"
             f" | {_fmt(r['coordination_messages'])} | {_fmt(r['eval_accuracy'], 1, pct=True)}"
             f" | {_fmt(r['wrong_labels'])} | {_fmt(r['wrong_labels_stored'])}"
-            f" | {_fmt(r['hovering_requests'])} ({r['hovering_max']}) |"
+            f" | {_fmt(r['hovering_requests'])} ({r['hovering_max']})"
+            f" | {_fmt(r['withdrawn_requests'])} ({_fmt(r['late_answers'])}) |"
         )
     lines += [
         "",

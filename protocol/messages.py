@@ -751,8 +751,10 @@ class Offer(Message):
 
 class OfferClosed(Message):
     """Hub → the teacher an offer was made to: it ended. ``outcome`` is "answered" (the
-    answer went to the robot), "passed", "withdrawn" (the robot closed it or left),
-    "expired", or "refused" (a reply the hub did not take; ``reason`` says why)."""
+    answer went to the robot; ``reason`` "late" for an answer after "withdrawn"),
+    "passed", "withdrawn" (the robot closed it or left; the teacher may still answer it
+    once, a late answer), "expired", or "refused" (a reply the hub did not take;
+    ``reason`` says why)."""
 
     TYPE: ClassVar[str] = "offer_closed"
     robot_id: Str

@@ -155,6 +155,7 @@ class RobotAgent:
         self._history_size = history
         self._next_status = 0.0
         self.n_moved_answers = 0  # answers stored but not executed: the state had moved
+        self.n_late_answers = 0  # answers to withdrawn requests, stored but not executed
         self._awaited_policy = 0  # generation including the newest demonstration
         self._awaited_since = 0.0
         self.hold = RelearnHold(transport, keys.relearning_token(self.rid), POLICY_WAIT, hold_world)
@@ -578,7 +579,9 @@ class RobotAgent:
         self.progress.request_opened()
         model = self.learner.current
         around = model.neighbour_labels(self.state, HOVER_AFTER) if model is not None else []
-        self.requests.open(decision, self.state, self.now, hovering=is_hovering(around))
+        self.requests.open(
+            decision, self.state, self.now, episode=self.episode, hovering=is_hovering(around)
+        )
         self.mode = Mode.WAITING
 
     def withdraw_request(self) -> None:
@@ -644,15 +647,12 @@ class RobotAgent:
             self._ack(demo, True, "", ())
             return
         if not self.requests.is_open(demo.request_id):
-            self._ack(demo, False, f"request {demo.request_id} is not open", ())
+            self._on_late_answer(env)
             return
         assert self.state is not None and self.request is not None
-        # the state the teacher judged: the request's own if it was judged before the
-        # request opened or as it opened, else the state the robot had at that time
-        seen = demo.seen_at if demo.seen_at >= 0 else sent_at
-        labelled = self.request.state if seen <= self.request.opened_at else self._state_at(seen)
+        labelled = self._judged_state(self.request, demo.seen_at, sent_at)
         if labelled is None:
-            self._ack(demo, False, f"the state at t={seen:g} is no longer known", ())
+            self._ack(demo, False, f"the state at t={demo.seen_at:g} is no longer known", ())
             return
         if self._store(demo, labelled, self._decision_seq + 1, env.sender, self.episode):
             self._close_request("answered")
@@ -665,6 +665,33 @@ class RobotAgent:
                 self._execute(demo.action, "demonstrated")
             self.publish_status()  # a demonstrated communication action: the next
             # observation brings the next decision, once the new policy is in
+
+    def _judged_state(
+        self, request: OpenRequest, seen_at: float, sent_at: float
+    ) -> tuple[float, ...] | None:
+        """The state the teacher judged: the request's own if it was judged before the
+        request opened or as it opened, else the state the robot had at ``seen_at`` (-1:
+        when the answer was sent)."""
+        seen = seen_at if seen_at >= 0 else sent_at
+        return request.state if seen <= request.opened_at else self._state_at(seen)
+
+    def _on_late_answer(self, env: Envelope) -> None:
+        """An answer to a request withdrawn while the teacher was judging it: the pair it
+        names is stored and learned from, but nothing is executed (the robot has acted
+        on its own since) and the request it may have open now stays open."""
+        demo = env.body
+        assert isinstance(demo, Demonstration)
+        request = self.requests.take_withdrawn(demo.request_id)
+        if request is None:
+            self._ack(demo, False, f"request {demo.request_id} is not open", ())
+            return
+        labelled = self._judged_state(request, demo.seen_at, env.time)
+        if labelled is None:
+            self._ack(demo, False, f"the state at t={demo.seen_at:g} is no longer known", ())
+            return
+        if self._store(demo, labelled, 0, env.sender, request.episode):
+            self.n_late_answers += 1
+            self.publish_status()
 
     def _moved_since(self, labelled: tuple[float, ...]) -> bool:
         """Whether the robot's state has moved beyond ``answer_tolerance`` since the

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -12,7 +13,7 @@ from protocol.keys import Keys
 from protocol.messages import Request, encode
 from robot_agent.policy import Decision
 
-__all__ = ["HOVER_AFTER", "OpenRequest", "RequestLifecycle", "is_hovering"]
+__all__ = ["HOVER_AFTER", "LATE_ANSWERABLE", "OpenRequest", "RequestLifecycle", "is_hovering"]
 
 log = logging.getLogger(__name__)
 
@@ -20,6 +21,11 @@ log = logging.getLogger(__name__)
 #: around its state (within the distance threshold) all carry one action: it has been
 #: told what to do there, alike, that often, and still asks.
 HOVER_AFTER = 3
+
+#: How many of its most recently withdrawn requests a robot still takes an answer for:
+#: a teacher who had started to judge one when the robot withdrew it has seen its state,
+#: and that label is stored (not executed) rather than asked for again.
+LATE_ANSWERABLE = 8
 
 
 def is_hovering(around: list[str]) -> bool:
@@ -34,6 +40,7 @@ class OpenRequest:
     opened_at: float
     decision: Decision
     state: tuple[float, ...]  # the state it asks about
+    episode: int = 0  # the episode it was opened in
     hovering: bool = False  # its nearest stored labels agree (is_hovering)
 
 
@@ -56,6 +63,8 @@ class RequestLifecycle:
         self.features = features
         self.actions = actions
         self.open_request: OpenRequest | None = None
+        # the last LATE_ANSWERABLE withdrawn requests, by id, until answered late
+        self.withdrawn: OrderedDict[int, OpenRequest] = OrderedDict()
         self.count = 0  # requests opened by this process
         self._seq = first_id
         self._payload: bytes | None = None  # the open request as sent: read by zenoh's thread
@@ -66,20 +75,38 @@ class RequestLifecycle:
         return req is not None and (request_id is None or req.request_id == request_id)
 
     def open(
-        self, decision: Decision, state: np.ndarray, now: float, *, hovering: bool = False
+        self,
+        decision: Decision,
+        state: np.ndarray,
+        now: float,
+        *,
+        episode: int = 0,
+        hovering: bool = False,
     ) -> OpenRequest:
         self._seq += 1
         self.count += 1
-        self.open_request = OpenRequest(self._seq, now, decision, tuple(state.tolist()), hovering)
+        self.open_request = OpenRequest(
+            self._seq, now, decision, tuple(state.tolist()), episode, hovering
+        )
         self._send(True, decision.reason.value, decision, state, now)
         return self.open_request
 
     def close(self, reason: str, latest: Decision, state: np.ndarray, now: float) -> None:
         """Close the open request (``answered`` or ``withdrawn``); ``latest`` is the
         decision that closed it, logged beside the one that opened it."""
-        assert self.open_request is not None
+        req = self.open_request
+        assert req is not None
         self._send(False, reason, latest, state, now)
         self.open_request = None
+        if reason == "withdrawn":
+            self.withdrawn[req.request_id] = req
+            while len(self.withdrawn) > LATE_ANSWERABLE:
+                self.withdrawn.popitem(last=False)
+
+    def take_withdrawn(self, request_id: int) -> OpenRequest | None:
+        """The recently withdrawn request ``request_id``, which a late answer now labels
+        (it is answerable once); None if it is not one of them."""
+        return self.withdrawn.pop(request_id, None)
 
     def answer_query(self, _selector: str) -> list[tuple[str, bytes]]:
         payload = self._payload  # one reference read: safe from the zenoh thread

@@ -107,6 +107,7 @@ class OfferDesk:
         self.robots = {rid: RobotView(rid) for rid in scenario.robot_ids}
         self.pending: dict[str, PendingRequest] = {}
         self.offers: dict[str, Offer] = {}
+        self.late: dict[str, Request | None] = {}  # robot -> its request withdrawn while held
         self.busy_time = 0.0
         self.answers = 0
         self.corrections = 0
@@ -140,6 +141,8 @@ class OfferDesk:
         held = self.pending.get(msg.robot_id)
         if held is None or held.request_id != msg.request_id:
             return False
+        if msg.outcome == "withdrawn":  # the teacher may still answer it (a late answer)
+            self.late[msg.robot_id] = self.robots[msg.robot_id].request
         del self.pending[msg.robot_id]
         self.offers.pop(msg.robot_id, None)
         self._forget_request(msg.robot_id, msg.request_id)
@@ -180,15 +183,24 @@ class OfferDesk:
         seen_at: float = -1.0,
         known_wrong: bool = False,
     ) -> bool:
-        held = self.pending.pop(robot_id, None)
-        self.offers.pop(robot_id, None)
-        if held is None or held.request_id != request_id:
+        held = self.pending.get(robot_id)
+        if held is not None and held.request_id == request_id:
+            del self.pending[robot_id]
+            self.offers.pop(robot_id, None)
+            self._forget_request(robot_id, request_id)
+        elif (late := self.late_request(robot_id)) is not None and late.request_id == request_id:
+            del self.late[robot_id]
+        else:
             return False
-        self._forget_request(robot_id, request_id)
         reply = TeacherReply("answer", robot_id, request_id, 0, action, seen_at)
         self.out.send(self.reply_key, reply, reliable=True)
         self.answers += 1
         return True
+
+    def late_request(self, robot_id: str) -> Request | None:
+        """The robot's request withdrawn while this teacher held it, which it may still
+        answer (a late answer; the hub takes it once)."""
+        return self.late.get(robot_id)
 
     @property
     def corrections_enabled(self) -> bool:

@@ -13,7 +13,7 @@ import logging
 import math
 import time as _time
 import uuid
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
@@ -53,6 +53,9 @@ log = logging.getLogger(__name__)
 
 TEACHER_STATUS_MIN_GAP = 0.05  # wall seconds between teacher statuses caused by queue changes
 CORRECTED_KEPT = 512  # decisions remembered as corrected, per robot (as many as it keeps)
+# withdrawn requests the teacher who held them may still answer (a late answer); a robot
+# takes one for its last 8 (robot_agent.requests.LATE_ANSWERABLE)
+LATE_KEPT = 256
 
 
 class Teacher(Protocol):
@@ -117,6 +120,11 @@ class HubCore:
         # ``offered`` says which seat holds each robot's request (at most one)
         self.seats: dict[str, TeacherSeat] = {LOCAL: TeacherSeat(LOCAL, scenario.teacher.kind)}
         self.offered: dict[str, str] = {}
+        # (robot, request) withdrawn while a seat held it -> that seat and the request as
+        # sent: the seat may still answer it, once (a late answer, stored but not executed)
+        self.late: OrderedDict[tuple[str, int], tuple[str, Request | None]] = OrderedDict()
+        self._late_demos: set[str] = set()  # late answers in flight
+        self.late_answered = 0  # late answers sent (not in ``waits``: nobody waited)
         # the decisions each robot has been sent a correction for (one per decision)
         self._corrected: dict[str, deque[int]] = {
             rid: deque(maxlen=CORRECTED_KEPT) for rid in scenario.robot_ids
@@ -328,7 +336,13 @@ class HubCore:
             )
             self._offer_to_free_seats()
         elif current is not None and current.request_id == req.request_id:
+            holder, asked = self.offered.get(rid, LOCAL), view.request
             self._remove_pending(rid)
+            if req.reason == "withdrawn":
+                view.withdrawn += 1
+                self.late[(rid, req.request_id)] = (holder, asked)
+                while len(self.late) > LATE_KEPT:
+                    self.late.popitem(last=False)
             if self.teacher is not None:
                 self.teacher.on_request_closed(self, rid, req.request_id)
 
@@ -365,8 +379,11 @@ class HubCore:
     def _on_ack(self, view: RobotView, ack: DemoAck) -> None:
         sent = self.unacked.pop(ack.demo_id, None)
         note = self._answer_notes.pop(ack.demo_id, None)
+        late = ack.demo_id in self._late_demos
+        self._late_demos.discard(ack.demo_id)
         if sent is None:
             return
+        view.late_answers += late and ack.stored
         if ack.stored and note is not None:
             reason, as_proposed, wrong = note
             view.as_proposed[reason] += as_proposed
@@ -598,6 +615,8 @@ class HubCore:
                 return f"decision {reply.decision_id} of {rid} is already corrected"
             return ""
         pending = self.pending.get(rid)
+        if reply.kind == "answer" and self.late.get((rid, reply.request_id), ("",))[0] == seat.name:
+            return ""  # withdrawn while this teacher held it: a late answer
         if pending is None or pending.request_id != reply.request_id:
             return f"request {reply.request_id} of {rid} is not open (answered or withdrawn)"
         if self.offered.get(rid) != seat.name:
@@ -623,20 +642,56 @@ class HubCore:
         teacher's deliberate mistake, counted once stored."""
         req = self.pending.get(robot_id)
         if req is None or req.request_id != request_id:
-            return False
+            return self._answer_late(robot_id, request_id, action, seen_at, known_wrong, seat)
         if self.offered.get(robot_id, seat) != seat:
             return False
         demo = Demonstration(self._new_demo_id(), "request", action, request_id, 0, seen_at)
-        asked = self.robots[robot_id].request
-        if asked is not None and asked.request_id == request_id:
-            note = (clip(asked.reason, 32), action == asked.proposed, known_wrong)
-            self._answer_notes[demo.demo_id] = note
+        self._note_answer(demo, self.robots[robot_id].request, known_wrong)
         self.waits.append(self.now - req.opened_at)
         self._send(robot_id, demo)
         if seat == LOCAL:
             self.seats[LOCAL].answers += 1
         self._remove_pending(robot_id, answered_by=seat)
         return True
+
+    def _answer_late(
+        self,
+        robot_id: str,
+        request_id: int,
+        action: str,
+        seen_at: float,
+        known_wrong: bool,
+        seat: str,
+    ) -> bool:
+        """Answer a request the robot withdrew while ``seat`` held it (its teacher had
+        begun to judge it): the robot stores the pair and executes nothing. False if
+        ``seat`` did not hold it or it has been answered already."""
+        holder, asked = self.late.get((robot_id, request_id), ("", None))
+        if holder != seat:
+            return False
+        del self.late[(robot_id, request_id)]
+        demo = Demonstration(self._new_demo_id(), "request", action, request_id, 0, seen_at)
+        self._note_answer(demo, asked, known_wrong)
+        self._late_demos.add(demo.demo_id)
+        self.late_answered += 1
+        self._send(robot_id, demo)
+        self.seats[seat].answers += 1  # not ``answered``: the seat may hold a new offer
+        if seat != LOCAL:  # the teacher hears its late answer went through
+            self._close_offer(seat, robot_id, request_id, "answered", "late")
+        return True
+
+    def late_request(self, robot_id: str, seat: str = LOCAL) -> Request | None:
+        """The robot's newest withdrawn request that ``seat`` held and may still answer
+        (a late answer), as the robot sent it."""
+        for (rid, _), (holder, asked) in reversed(self.late.items()):
+            if rid == robot_id:
+                return asked if holder == seat else None
+        return None
+
+    def _note_answer(self, demo: Demonstration, asked: Request | None, known_wrong: bool) -> None:
+        if asked is not None and asked.request_id == demo.request_id:
+            note = (clip(asked.reason, 32), demo.action == asked.proposed, known_wrong)
+            self._answer_notes[demo.demo_id] = note
 
     def correct(self, robot_id: str, decision_id: int, action: str, seat: str = LOCAL) -> bool:
         """Send a correction of an autonomous decision; False (nothing sent) if that
@@ -743,6 +798,8 @@ class HubCore:
                 "robot_refused": status.refused if status else 0,
                 "requests_by_reason": dict(v.asked),
                 "hovering_requests": v.hovering,
+                "withdrawn_requests": v.withdrawn,
+                "late_answers": v.late_answers,
                 "answered_as_proposed": dict(v.as_proposed),
                 "wrong_labels_stored": v.wrong_stored,
                 "waiting_time": v.waiting_time,
@@ -761,7 +818,8 @@ class HubCore:
                 "kind": self.teacher_kind,
                 "selection": self.scenario.teacher.selection,
                 "busy_share": self.busy_share(),
-                "requests_answered": len(self.waits),
+                "requests_answered": len(self.waits) + self.late_answered,
+                "late_answers": self.late_answered,
                 "wait_mean": float(np.nanmean(waits)) if self.waits else None,
                 "wait_p95": float(np.nanpercentile(waits, 95)) if self.waits else None,
                 "queue_mean": self._queue_area / elapsed if elapsed > 0 else 0.0,

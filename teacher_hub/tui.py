@@ -38,6 +38,7 @@ from textual.screen import ModalScreen
 from textual.widgets import Footer, Static
 
 from protocol.errors import FlexmlfdError
+from protocol.messages import Request
 from teacher_hub.client import AttachedRuntime, TeacherClientConfig
 from teacher_hub.core import HubCore
 from teacher_hub.node import HubConfig, HubRuntime
@@ -451,6 +452,10 @@ class TeacherApp(App[dict]):
             self.say(f"robot {rid} is paused: p resumes it", "warning")
             return
         req = hub.pending.get(rid)
+        late = hub.late_request(rid)
+        if req is None and late is not None and self.shown_request.get(rid) == late.request_id:
+            self._answer_late(rid, late, action)
+            return
         if req is None:
             self.say(
                 f"robot {rid} has no open request "
@@ -483,6 +488,20 @@ class TeacherApp(App[dict]):
             self._teaching[rid] = next(reversed(hub.unacked))
         self.say(
             f"demonstrated {action} to {rid} (request #{req.request_id}, waited {waited:.1f} s)"
+        )
+        self.redraw()
+
+    def _answer_late(self, rid: str, late: Request, action: str) -> None:
+        """The request on screen was withdrawn while the person judged it: the answer
+        still labels the state shown (the robot stores it and executes nothing)."""
+        if not self.hub.demonstrate(rid, late.request_id, action, late.opened_at):
+            self.say(f"request #{late.request_id} of robot {rid} is no longer open", "warning")
+            return
+        self.teacher.answered(self.hub, late.opened_at)
+        self._served += 1
+        self.say(
+            f"demonstrated {action} to {rid} for withdrawn request #{late.request_id} "
+            "(stored, not executed)"
         )
         self.redraw()
 
@@ -598,6 +617,13 @@ class TeacherApp(App[dict]):
             return
         self.say(f"passed robot {rid}'s request back to the hub")
         self.redraw()
+
+    def _late_shown(self, rid: str) -> Request | None:
+        """The withdrawn request still on screen for ``rid``, which an answer labels."""
+        late = self.hub.late_request(rid)
+        if late is None or self.shown_request.get(rid) != late.request_id:
+            return None
+        return late
 
     def action_quit_hub(self) -> None:
         self.exit(self.runtime.report())
@@ -748,6 +774,9 @@ class TeacherApp(App[dict]):
                         style="bold red",
                     ),
                 )
+        elif (late := self._late_shown(rid)) is not None:
+            shown = dict(zip(late.features, late.state, strict=True))
+            out.add_row("state", Text("  ".join(f"{k} = {_plain(v)}" for k, v in shown.items())))
         elif state:
             out.add_row("state", Text("  ".join(f"{k} = {_plain(v)}" for k, v in state.items())))
         else:
@@ -776,6 +805,15 @@ class TeacherApp(App[dict]):
                     f"#{req.request_id} open, waiting {max(0.0, hub.now - req.opened_at):.1f} s"
                     f" · asked because {why}",
                     style="bold yellow",
+                ),
+            )
+        elif (late := self._late_shown(rid)) is not None:
+            out.add_row(
+                "request",
+                Text(
+                    f"#{late.request_id} withdrawn (the robot went on by itself) · an answer "
+                    "still labels the state above: stored, not executed",
+                    style="yellow",
                 ),
             )
         else:

@@ -46,6 +46,8 @@ class RobotView:
     # (it was right but unsure), by reason; acknowledged labels the teacher knew wrong
     asked: Counter[str] = field(default_factory=Counter)
     hovering: int = 0  # requests opened although the robot's nearest labels agree
+    withdrawn: int = 0  # requests the robot withdrew (it became confident)
+    late_answers: int = 0  # acknowledged answers to withdrawn requests (stored, not executed)
     as_proposed: Counter[str] = field(default_factory=Counter)
     wrong_stored: int = 0
     learned_at: float | None = None

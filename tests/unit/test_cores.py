@@ -508,11 +508,11 @@ def test_requests_about_a_state_already_taught_alike_are_counted_as_hovering(tmp
     for rid, robot in s.robots.items():
         original = robot.agent.requests.open
 
-        def spy(decision, state, now, *, hovering=False, rid=rid, original=original):
+        def spy(decision, state, now, *, hovering=False, rid=rid, original=original, **kw):
             stored = [(tuple(d.state), d.action) for d in s.robots[rid].store.all()]
             at_state = [a for st, a in stored if st == tuple(state.tolist())]
             opened.append((rid, hovering, at_state))
-            return original(decision, state, now, hovering=hovering)
+            return original(decision, state, now, hovering=hovering, **kw)
 
         robot.agent.requests.open = spy
     try:

@@ -67,7 +67,7 @@ def test_two_attached_teachers_teach_a_fleet_and_each_request_is_answered_once(t
         answered = ann.desk.answers + bob.desk.answers
         assert ann.desk.answers > 0 and bob.desk.answers > 0
         stored = _stored_requests(session)
-        assert sum(stored.values()) == answered == len(hub.waits)
+        assert sum(stored.values()) == answered == len(hub.waits) + hub.late_answered
         summary = hub.summary()
         teachers = summary["teachers"]
         assert set(teachers) == {"ann", "bob"}  # the hub's own frontend is "none"
