@@ -82,6 +82,13 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
         help="the scripted teacher's share of wrong labels (overrides its model's)",
     )
     g.add_argument(
+        "--answer-withdrawn",
+        action="store_const",
+        const=True,
+        default=None,
+        help="the scripted teacher answers a request withdrawn after it read it (late)",
+    )
+    g.add_argument(
         "--log-level", default=_env(ENV_LOG_LEVEL, "INFO"), type=log_level, help=LOG_LEVEL_HELP
     )
 
@@ -95,6 +102,7 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         data_dir=args.data_dir,
         teacher_model=args.teacher_model,
         mistake_rate=args.mistake_rate,
+        answer_withdrawn=args.answer_withdrawn,
     )
     if args.router_endpoint:
         sc = dataclasses.replace(
@@ -118,6 +126,8 @@ def scenario_override_args(args: argparse.Namespace) -> list[str]:
     ):
         if value is not None:
             out += [flag, str(value)]
+    if args.answer_withdrawn:
+        out.append("--answer-withdrawn")
     return out
 
 
@@ -266,6 +276,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         trial_timeout=args.trial_timeout,
         teacher_model=args.teacher_model or "",
         mistake_rate=args.mistake_rate,
+        answer_withdrawn=bool(args.answer_withdrawn),
         teachers=args.teachers,
     )
     report = run(cfg, stop_on_signals(), command="flexmlfd " + " ".join(sys.argv[1:]))
@@ -602,6 +613,11 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="the scripted teacher's share of wrong labels for every trial",
+    )
+    p.add_argument(
+        "--answer-withdrawn",
+        action="store_true",
+        help="the scripted teacher answers a request withdrawn after it read it (late)",
     )
     p.add_argument(
         "--teachers", type=int, default=1, metavar="M", help="scripted teachers per trial (up)"

@@ -40,6 +40,7 @@ class ExperimentConfig:
     trial_timeout: float = 900.0
     teacher_model: str = ""  # fast or human; "": each scenario's own
     mistake_rate: float | None = None  # None: the teacher model's own
+    answer_withdrawn: bool = False  # the scripted teacher answers withdrawn requests (late)
     teachers: int = 1  # scripted teachers per trial: the hub's own and teachers - 1 attached
 
     def __post_init__(self) -> None:
@@ -91,6 +92,8 @@ def run_trial(scenario: str, seed: int, out: Path, cfg: ExperimentConfig) -> dic
         argv += ["--teacher-model", cfg.teacher_model]
     if cfg.mistake_rate is not None:
         argv += ["--mistake-rate", str(cfg.mistake_rate)]
+    if cfg.answer_withdrawn:
+        argv.append("--answer-withdrawn")
     if cfg.teachers > 1:
         argv += ["--teachers", str(cfg.teachers)]
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -234,6 +237,7 @@ def markdown(rows: list[dict[str, Any]], cfg: ExperimentConfig, command: str) ->
         " (one per trial, the same for every scenario); teacher model"
         f" {cfg.teacher_model or 'as in each scenario'}"
         + (f", mistake rate {cfg.mistake_rate:g}" if cfg.mistake_rate is not None else "")
+        + (", answering withdrawn requests" if cfg.answer_withdrawn else "")
         + ". Per robot, mean ± sd over the"
         " completed trials.",
         "",

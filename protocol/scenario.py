@@ -480,6 +480,9 @@ class TeacherSpec:
     mistake_rate: float | None = None  # share of answers that name a wrong action
     queue_slowdown: float | None = None  # reaction time x (1 + this x (queue length - 1))
     look: str | None = None  # "start": reads the state when it starts; "answer": as it sends
+    # a request withdrawn after the teacher read it: answered all the same (a late answer,
+    # stored and not executed), or dropped for the next one (the default)
+    answer_withdrawn: bool = False
     corrections: bool = True
     # sim seconds a teacher attached over the network may hold an offered request
     offer_timeout: float = 60.0
@@ -694,11 +697,12 @@ def load_scenario(
     path: str | Path,
     teacher_model: str | None = None,
     mistake_rate: float | None = None,
+    answer_withdrawn: bool | None = None,
     **overrides: Any,
 ) -> Scenario:
     """Read and validate a scenario file; ``overrides`` replace top-level fields,
-    ``teacher_model`` the teacher's model (fast or human) and ``mistake_rate`` its
-    share of wrong labels."""
+    ``teacher_model`` the teacher's model (fast or human), ``mistake_rate`` its share
+    of wrong labels and ``answer_withdrawn`` whether it answers withdrawn requests."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -709,8 +713,9 @@ def load_scenario(
     data.update({k: v for k, v in overrides.items() if v is not None})
     if teacher_model is not None and isinstance(data.get("teacher"), dict):
         data["teacher"] = {**data["teacher"], "model": teacher_model}
-    if mistake_rate is not None and isinstance(data.get("teacher"), dict):
-        data["teacher"] = {**data["teacher"], "mistake_rate": mistake_rate}
+    for name, value in (("mistake_rate", mistake_rate), ("answer_withdrawn", answer_withdrawn)):
+        if value is not None and isinstance(data.get("teacher"), dict):
+            data["teacher"] = {**data["teacher"], name: value}
     return scenario_from_dict(data)
 
 

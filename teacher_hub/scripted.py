@@ -5,8 +5,9 @@ function, takes a sampled response time (simulation seconds, longer with a longe
 queue for the human-like model) and demonstrates the oracle's action for the state it
 judged: the one it read when it started to look (``look = "start"``, both models; it
 waits for ground truth at least as new as the request), or the one it sees as it
-answers (``"answer"``). A request the robot withdraws after the teacher has read it is
-still answered (a late answer, which the robot stores without executing). With
+answers (``"answer"``). A request the robot withdraws while the teacher judges it is
+dropped, or with ``answer_withdrawn`` still answered (a late answer, which the robot
+stores without executing). With
 ``mistake_rate`` it names a wrong action instead. When no request is pending it watches
 autonomous actions: a wrong one that finishes while it is free is corrected after
 ``notice_delay`` (plus a sampled correction time); mistakes made while it is busy with
@@ -160,15 +161,15 @@ class ScriptedTeacher:
         hub.publish_teacher_status()
 
     def on_request_closed(self, hub: HubCore, robot_id: str, request_id: int) -> None:
-        """The robot withdrew the request being worked on. A teacher that has already
-        read its state finishes judging it (a late answer: the robot stores it and
-        executes nothing), as a person who has looked does; one that has not stops."""
+        """The robot withdrew the request being worked on: the teacher stops there and
+        moves on, unless ``answer_withdrawn`` and it has read the state already (then it
+        finishes: a late answer, which the robot stores and does not execute)."""
         job = self.job
         if (
             job
             and job.kind == "request"
             and (job.robot_id, job.request_id) == (robot_id, request_id)
-            and job.seen is None
+            and not (self.spec.answer_withdrawn and job.seen is not None)
         ):
             hub.add_busy(hub.now - job.started_at)
             self.job = None

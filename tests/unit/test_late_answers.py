@@ -7,9 +7,13 @@ import sqlite3
 
 from protocol.keys import Keys
 from protocol.messages import DemoAck, Demonstration, OfferClosed, decode, encode
+from protocol.scenario import load_scenario
 from protocol.transport import MemoryTransport
 from robot_agent.requests import LATE_ANSWERABLE
 from tests.fixtures.harness import MemorySession, attach_teacher, memory_session
+from tests.fixtures.paths import BALLSORT
+
+TASK1 = BALLSORT + "task1.toml"
 
 
 def _acks(session: MemorySession, rid: str) -> list[DemoAck]:
@@ -78,22 +82,38 @@ def test_only_the_most_recent_withdrawn_requests_take_a_late_answer(tmp_path):
         s.close()
 
 
+def _withdrawn_while_judged(tmp_path, answer_withdrawn: bool):
+    """A Task 1 session whose scripted teacher has read a request's state when the robot
+    withdraws that request; returns the session, the teacher's job and the state."""
+    sc = load_scenario(TASK1, data_dir=str(tmp_path), answer_withdrawn=answer_withdrawn)
+    s = memory_session(tmp_path, sc)
+    hub, teacher = s.hub, s.hub.teacher
+    assert s.run_until(lambda: teacher.job is not None and teacher.job.seen is not None, 60)
+    job = teacher.job
+    agent = s.robots[job.robot_id].agent
+    shown = agent.request.state
+    agent.withdraw_request()
+    s.pump()
+    assert hub.pending.get(job.robot_id) is None
+    return s, job, shown
+
+
+def test_the_scripted_teacher_drops_a_withdrawn_request_by_default(tmp_path):
+    s, job, _ = _withdrawn_while_judged(tmp_path, answer_withdrawn=False)
+    try:
+        assert s.hub.teacher.job is not job, "it moved on"
+        assert s.run_until(lambda: bool(s.robots[job.robot_id].store.all()), 120)
+        assert s.hub.robots[job.robot_id].late_answers == 0
+    finally:
+        s.close()
+
+
 def test_the_scripted_teacher_finishes_a_request_withdrawn_after_it_looked(tmp_path):
-    s = memory_session(tmp_path)
+    s, job, shown = _withdrawn_while_judged(tmp_path, answer_withdrawn=True)
     hub = s.hub
     assert hub is not None
-    teacher = hub.teacher
     try:
-        assert s.run_until(lambda: teacher.job is not None and teacher.job.seen is not None, 60)
-        job = teacher.job
-        agent = s.robots[job.robot_id].agent
-        shown = agent.request.state
-        agent.withdraw_request()
-        s.pump()
-        assert job.robot_id not in hub.pending or hub.pending[job.robot_id].request_id != (
-            job.request_id
-        )
-        assert teacher.job is job, "the teacher goes on judging what it has read"
+        assert hub.teacher.job is job, "the teacher goes on judging what it has read"
         assert s.run_until(lambda: hub.robots[job.robot_id].late_answers == 1, 120)
         (stored,) = [d for d in s.robots[job.robot_id].store.all()]
         assert stored.state == shown
@@ -192,3 +212,15 @@ def test_the_terminal_ui_shows_a_withdrawn_request_and_takes_its_late_answer(tmp
         asyncio.run(person())
     finally:
         s.close()
+
+
+def test_answer_withdrawn_is_set_from_the_command_line_and_passed_to_every_process():
+    from deploy.cli import build_parser, scenario_from_args, scenario_override_args
+
+    args = build_parser().parse_args(["up", TASK1, "--answer-withdrawn", "--mistake-rate", "0"])
+    sc = scenario_from_args(args)
+    assert sc.teacher.answer_withdrawn and sc.teacher.mistake_rate == 0
+    assert "--answer-withdrawn" in scenario_override_args(args)
+    plain = build_parser().parse_args(["up", TASK1])
+    assert not scenario_from_args(plain).teacher.answer_withdrawn
+    assert "--answer-withdrawn" not in scenario_override_args(plain)
