@@ -343,6 +343,9 @@ class RobotSpec:
     # (per feature, as a share of its declared range, else of max(1, |value|)) for the
     # robot to still execute the answer; beyond it the label is stored, not executed
     answer_tolerance: float = 0.25
+    # simulated seconds after which an action whose completion never came is abandoned
+    # (the robot decides afresh); far above any action's duration
+    action_timeout: float = 60.0
 
     def __post_init__(self) -> None:
         _valid_id(self.id, "id")
@@ -368,6 +371,11 @@ class RobotSpec:
             self.answer_tolerance >= 0,
             "answer_tolerance",
             f"must be >= 0, got {self.answer_tolerance}",
+        )
+        _require(
+            self.action_timeout > 0,
+            "action_timeout",
+            f"must be > 0 seconds, got {self.action_timeout}",
         )
         comm_actions = [c.action for c in self.comm]
         _require(

@@ -151,6 +151,8 @@ class RobotAgent:
         )
         self.acting: ActionCommand | None = None
         self._acting_done_at = -math.inf
+        self._acting_since = 0.0  # sim time the action in flight was sent
+        self.n_lost_actions = 0  # actions abandoned after action_timeout without completion
         self.history: OrderedDict[int, ExecutedDecision] = OrderedDict()
         self._history_size = history
         self._next_status = 0.0
@@ -421,6 +423,11 @@ class RobotAgent:
         if self.mode is Mode.HELD:
             self._maybe_heartbeat()
             return
+        if self.acting is not None and self.now - self._acting_since > self.spec.action_timeout:
+            self.n_lost_actions += 1
+            self.abandon_action(f"no completion within {self.spec.action_timeout:g} s")
+            self._maybe_heartbeat()  # it decided afresh on this observation
+            return
         if self.acting is None and time >= self._acting_done_at and self._policy_ready():
             self._decide()
         self._maybe_heartbeat()
@@ -462,6 +469,11 @@ class RobotAgent:
             log.info("robot %s: %s did not happen: %s", self.rid, done.action, done.error)
         else:
             log.warning("robot %s: world refused %s: %s", self.rid, done.action, done.error)
+        self._action_ended(time)
+
+    def _action_ended(self, time: float) -> None:
+        """The action in flight is over (done, refused or abandoned): decide again."""
+        assert self.acting is not None
         decided_on = self.acting.obs_seq
         self.acting = None
         self._acting_done_at = time  # decide on an observation taken after the action
@@ -473,6 +485,18 @@ class RobotAgent:
         if self.state is not None and fresh and self._policy_ready():
             self._decide()
             self._maybe_heartbeat()
+
+    def abandon_action(self, reason: str) -> bool:
+        """End the action in flight as not done (its completion will never come: the
+        world was unreachable, or ``action_timeout`` passed); False if none."""
+        cmd = self.acting
+        if cmd is None:
+            return False
+        log.warning(
+            "robot %s abandoned %s (decision %d): %s", self.rid, cmd.action, cmd.decision_id, reason
+        )
+        self._action_ended(self.now)
+        return True
 
     def _on_new_episode(self, episode: int) -> None:
         self.progress.end_episode(self.episode, request_open=self.request is not None)
@@ -571,6 +595,7 @@ class RobotAgent:
             self._refresh_state()
             return True
         self.acting = ActionCommand(action, record.decision_id, mode, self.state_seq)
+        self._acting_since = self.now
         self.out.send(self.keys.act(self.rid), self.acting)
         return False
 

@@ -23,7 +23,6 @@ from typing import Any
 from protocol.clock import SimClock
 from protocol.errors import ConfigError
 from protocol.keys import Keys
-from protocol.messages import ActionDone, encode
 from protocol.scenario import RobotSpec, Scenario
 from protocol.session import SessionConfig
 from protocol.transport import Inbox, ZenohTransport
@@ -120,20 +119,9 @@ WORLD_LOST = "world was unreachable while the action ran; abandoned"
 WORKER_START_TIMEOUT = 120.0  # wall seconds for the fit worker to import (a crowded start)
 
 
-def abandon_action(agent: RobotAgent, reason: str = WORLD_LOST) -> bool:
-    """End the robot's in-flight action as refused (the world will never report it);
-    False if none. Fed through ``handle`` like the world's own ``act_done``."""
-    cmd = agent.acting
-    if cmd is None:
-        return False
-    done = ActionDone(cmd.action, cmd.decision_id, cmd.mode, False, reason, agent.now, False)
-    agent.handle(agent.keys.act_done(agent.rid), encode(done, "world", 0, agent.now))
-    return True
-
-
 def on_world_back(agent: RobotAgent) -> None:
     """The world is reachable again after an absence: end what referred to it."""
-    if abandon_action(agent):
+    if agent.abandon_action(WORLD_LOST):
         log.warning("robot %s abandoned its action in flight", agent.rid)
     if agent.request is not None:
         request_id = agent.request.request_id
