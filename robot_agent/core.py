@@ -675,9 +675,8 @@ class RobotAgent:
             self._on_late_answer(env)
             return
         assert self.state is not None and self.request is not None
-        labelled = self._judged_state(self.request, demo.seen_at, sent_at)
+        labelled = self._judged_state(self.request, demo, sent_at)
         if labelled is None:
-            self._ack(demo, False, f"the state at t={demo.seen_at:g} is no longer known", ())
             return
         if self._store(demo, labelled, self._decision_seq + 1, env.sender, self.episode):
             self._close_request("answered")
@@ -692,13 +691,17 @@ class RobotAgent:
             # observation brings the next decision, once the new policy is in
 
     def _judged_state(
-        self, request: OpenRequest, seen_at: float, sent_at: float
+        self, request: OpenRequest, demo: Demonstration, sent_at: float
     ) -> tuple[float, ...] | None:
         """The state the teacher judged: the request's own if it was judged before the
-        request opened or as it opened, else the state the robot had at ``seen_at`` (-1:
-        when the answer was sent)."""
-        seen = seen_at if seen_at >= 0 else sent_at
-        return request.state if seen <= request.opened_at else self._state_at(seen)
+        request opened or as it opened, else the state the robot had at ``demo.seen_at``
+        (-1: when the answer was sent). None, the answer refused, if that is no longer
+        known."""
+        seen = demo.seen_at if demo.seen_at >= 0 else sent_at
+        state = request.state if seen <= request.opened_at else self._state_at(seen)
+        if state is None:
+            self._ack(demo, False, f"the state at t={seen:g} is no longer known", ())
+        return state
 
     def _on_late_answer(self, env: Envelope) -> None:
         """An answer to a request withdrawn while the teacher was judging it: the pair it
@@ -710,9 +713,8 @@ class RobotAgent:
         if request is None:
             self._ack(demo, False, f"request {demo.request_id} is not open", ())
             return
-        labelled = self._judged_state(request, demo.seen_at, env.time)
+        labelled = self._judged_state(request, demo, env.time)
         if labelled is None:
-            self._ack(demo, False, f"the state at t={demo.seen_at:g} is no longer known", ())
             return
         if self._store(demo, labelled, 0, env.sender, request.episode):
             self.n_late_answers += 1

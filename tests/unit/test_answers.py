@@ -8,7 +8,9 @@ import dataclasses
 import pytest
 
 from protocol.keys import Keys
-from protocol.messages import Demonstration, Observation, encode
+from protocol.messages import DemoAck, Demonstration, Observation, decode, encode
+from protocol.transport import MemoryTransport
+from robot_agent.core import RECENT_STATES
 from tests.fixtures.harness import memory_session
 
 BLUE = {"R": 40.0, "G": 70.0, "B": 205.0, "Empty": 0.0}
@@ -54,6 +56,28 @@ def test_an_answer_about_the_current_state_is_executed(tmp_path):
         (stored,) = s.robots["A"].store.all()
         assert stored.state == now_state
         assert agent.n_moved_answers == 0 and agent.last_action == action
+    finally:
+        s.close()
+
+
+def test_an_answer_about_a_state_no_longer_kept_is_refused_naming_its_time(tmp_path):
+    s, agent = _asking(tmp_path)
+    try:
+        keys = Keys(s.scenario.session)
+        acks: list[DemoAck] = []
+        MemoryTransport(s.bus).subscribe(keys.ack("A"), lambda k, p: acks.append(decode(p).body))
+        sent_at = agent.request.opened_at + 1e-6  # after the request opened, so not its state
+        obs = Observation(BLUE, agent.episode)
+        for i in range(RECENT_STATES):  # every state kept is newer than the answer
+            agent.handle(keys.obs("A"), encode(obs, "world", 10**6 + i, sent_at + 1e-6 * (i + 1)))
+        # seen_at -1: the teacher judged the state of when it sent the answer
+        demo = Demonstration("t-old", "request", "Wait", agent.request.request_id, 0, -1.0)
+        agent.handle(keys.demo("A"), encode(demo, "hub", 1, sent_at))
+        s.pump()
+        assert [(a.stored, a.error) for a in acks] == [
+            (False, f"the state at t={sent_at:g} is no longer known")
+        ]
+        assert s.robots["A"].store.all() == [] and agent.request is not None
     finally:
         s.close()
 
