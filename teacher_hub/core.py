@@ -15,7 +15,7 @@ import time as _time
 import uuid
 from collections import OrderedDict, deque
 from collections.abc import Callable, Mapping
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -72,6 +72,15 @@ class Teacher(Protocol):
         it was sent). ``right_action`` is the oracle's answer where the hub has one."""
 
 
+class AnswerNote(NamedTuple):
+    """What the hub keeps of a demonstration in flight until the robot acknowledges it."""
+
+    reason: str | None  # the request's reason; None: the request as sent is not known
+    as_proposed: bool  # the answer named the robot's own proposal
+    known_wrong: bool  # the teacher knew it wrong (the scripted teacher's mistakes)
+    late: bool = False  # an answer to a withdrawn request
+
+
 class HubCore:
     """The hub's logic over a transport; single-threaded like the robot core."""
 
@@ -112,9 +121,7 @@ class HubCore:
         # as of then (the world sends truth and observations in the same steps)
         self.truth_at: dict[str, float] = {}
         self.unacked: dict[str, Demonstration] = {}
-        # per demonstration in flight: the request's reason, whether the answer named
-        # the robot's proposal, whether the teacher knew it wrong (scripted mistakes)
-        self._answer_notes: dict[str, tuple[str, bool, bool]] = {}
+        self._answer_notes: dict[str, AnswerNote] = {}  # per demonstration in flight
         self.edits = EditTracker(self.out, self.keys)
         # the teachers: the hub's own frontend (LOCAL) and those attached over the network;
         # ``offered`` says which seat holds each robot's request (at most one)
@@ -123,7 +130,6 @@ class HubCore:
         # (robot, request) withdrawn while a seat held it -> that seat and the request as
         # sent: the seat may still answer it, once (a late answer, stored but not executed)
         self.late: OrderedDict[tuple[str, int], tuple[str, Request | None]] = OrderedDict()
-        self._late_demos: set[str] = set()  # late answers in flight
         self.late_answered = 0  # late answers sent (not in ``waits``: nobody waited)
         # the decisions each robot has been sent a correction for (one per decision)
         self._corrected: dict[str, deque[int]] = {
@@ -379,15 +385,13 @@ class HubCore:
     def _on_ack(self, view: RobotView, ack: DemoAck) -> None:
         sent = self.unacked.pop(ack.demo_id, None)
         note = self._answer_notes.pop(ack.demo_id, None)
-        late = ack.demo_id in self._late_demos
-        self._late_demos.discard(ack.demo_id)
         if sent is None:
             return
-        view.late_answers += late and ack.stored
         if ack.stored and note is not None:
-            reason, as_proposed, wrong = note
-            view.as_proposed[reason] += as_proposed
-            view.wrong_stored += wrong
+            view.late_answers += note.late
+            if note.reason is not None:
+                view.as_proposed[note.reason] += note.as_proposed
+                view.wrong_stored += note.known_wrong
         if not ack.stored:
             view.refused += 1
             log.warning("robot %s refused %s: %s", view.robot_id, ack.demo_id, ack.error)
@@ -671,8 +675,7 @@ class HubCore:
             return False
         del self.late[(robot_id, request_id)]
         demo = Demonstration(self._new_demo_id(), "request", action, request_id, 0, seen_at)
-        self._note_answer(demo, asked, known_wrong)
-        self._late_demos.add(demo.demo_id)
+        self._note_answer(demo, asked, known_wrong, late=True)
         self.late_answered += 1
         self._send(robot_id, demo)
         self.seats[seat].answers += 1  # not ``answered``: the seat may hold a new offer
@@ -688,10 +691,14 @@ class HubCore:
                 return asked if holder == seat else None
         return None
 
-    def _note_answer(self, demo: Demonstration, asked: Request | None, known_wrong: bool) -> None:
+    def _note_answer(
+        self, demo: Demonstration, asked: Request | None, known_wrong: bool, late: bool = False
+    ) -> None:
         if asked is not None and asked.request_id == demo.request_id:
-            note = (clip(asked.reason, 32), demo.action == asked.proposed, known_wrong)
-            self._answer_notes[demo.demo_id] = note
+            note = AnswerNote(clip(asked.reason, 32), demo.action == asked.proposed, known_wrong)
+        else:
+            note = AnswerNote(None, False, False)
+        self._answer_notes[demo.demo_id] = note._replace(late=late)
 
     def correct(self, robot_id: str, decision_id: int, action: str, seat: str = LOCAL) -> bool:
         """Send a correction of an autonomous decision; False (nothing sent) if that

@@ -762,6 +762,7 @@ class TeacherApp(App[dict]):
         state = view.state_dict()
         req = hub.pending.get(rid)
         asked = view.request
+        late = self._late_shown(rid) if req is None else None
         if req is not None and asked is not None and asked.request_id == req.request_id:
             shown = dict(zip(asked.features, asked.state, strict=True))  # what an answer labels
             out.add_row("state", Text("  ".join(f"{k} = {_plain(v)}" for k, v in shown.items())))
@@ -774,7 +775,7 @@ class TeacherApp(App[dict]):
                         style="bold red",
                     ),
                 )
-        elif (late := self._late_shown(rid)) is not None:
+        elif late is not None:
             shown = dict(zip(late.features, late.state, strict=True))
             out.add_row("state", Text("  ".join(f"{k} = {_plain(v)}" for k, v in shown.items())))
         elif state:
@@ -807,7 +808,7 @@ class TeacherApp(App[dict]):
                     style="bold yellow",
                 ),
             )
-        elif (late := self._late_shown(rid)) is not None:
+        elif late is not None:
             out.add_row(
                 "request",
                 Text(
