@@ -25,13 +25,23 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from protocol.scenario import load_scenario
+from protocol.scenario import Scenario, load_scenario
 from protocol.session import SessionConfig
 from robot_agent.node import RobotConfig, make_learner_factory
 from robot_agent.store import DemoStore
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "world_sim/tasks/ballsort/scenarios"
 MOVED = 0.05  # a threshold change worth reporting
+
+
+def load_demos(db: Path, scenario: Scenario, rid: str) -> tuple[np.ndarray, list[str]]:
+    """A stopped robot's current demonstrations (edited ones left out): states, actions."""
+    store = DemoStore(db, scenario.state_names(rid))
+    try:
+        demos = [d for d in store.all() if not d.edited]
+    finally:
+        store.close()
+    return np.array([d.state for d in demos]), [d.action for d in demos]
 
 
 def _autonomy(make, X: np.ndarray, y: list[str]):
@@ -45,13 +55,7 @@ def study(out_dir: Path, flips: int, robot_runs: int, rng: np.random.Generator) 
         sc = load_scenario(SCENARIOS / f"{scen_dir.name}.toml")
         for db in sorted(scen_dir.glob("seed-*/robot-*.sqlite"))[:robot_runs]:
             rid = db.stem.removeprefix("robot-")
-            store = DemoStore(db, sc.state_names(rid))
-            try:
-                demos = [d for d in store.all() if not d.edited]
-            finally:
-                store.close()
-            X = np.array([d.state for d in demos])
-            y = [d.action for d in demos]
+            X, y = load_demos(db, sc, rid)
             make = make_learner_factory(RobotConfig(sc, rid, SessionConfig(session="study")))
             before, base = _autonomy(make, X, y)
             for _ in range(flips):
