@@ -13,7 +13,8 @@ gets wrong; autonomy on its own training states with a wrong label; how many cor
 labels the remedy set aside (flagged) and how many wrong ones it caught.
 
 The remedies are what-ifs on the learner's internals, substituted for the length of
-this script only: none of them is in the learner (the measurement is why).
+this script only, except the last: the learner's ``min_label_probability``, which the
+Task 3 scenarios set (docs/learner.md says why).
 
 Run ``python benchmarks/wrong_label_remedies.py TRAIN TEST`` (``--flips 3``,
 ``--seed 0``); each folder holds one folder per scenario
@@ -207,6 +208,15 @@ def _plain(make, X, y):
     return make().fit(X, y)
 
 
+def _learner(**params: object) -> Callable:
+    """The learner as shipped with some of its parameters set."""
+
+    def fit(make, X, y):
+        return make().set_params(**params).fit(X, y)
+
+    return fit
+
+
 def _with(**parts: object) -> Callable:
     def fit(make, X, y):
         with substituted(**parts):
@@ -230,6 +240,10 @@ REMEDIES: dict[str, Callable] = {
     "contaminated Platt sigmoid, eps 0.1": _with(platt_sigmoid=contaminated_platt(0.1)),
     "exclude labels the out-of-fold classifier contradicts at >= 0.7": exclude_contradicted(0.7),
     "down-weight (0.1) labels the out-of-fold classifier contradicts": downweight_contradicted(0.1),
+    **{
+        f"the learner's min_label_probability = {p}": _learner(min_label_probability=p)
+        for p in (0.05, 0.1, 0.15)
+    },
 }
 
 
