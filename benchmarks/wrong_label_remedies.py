@@ -13,8 +13,8 @@ gets wrong; autonomy on its own training states with a wrong label; how many cor
 labels the remedy set aside (flagged) and how many wrong ones it caught.
 
 The remedies are what-ifs on the learner's internals, substituted for the length of
-this script only, except the last: the learner's ``min_label_probability``, which the
-Task 3 scenarios set (docs/learner.md says why).
+this script only: none is in the learner (docs/learner.md says why, the last one after a
+live measurement).
 
 Run ``python benchmarks/wrong_label_remedies.py TRAIN TEST`` (``--flips 3``,
 ``--seed 0``); each folder holds one folder per scenario
@@ -160,15 +160,26 @@ def _contradicted(model, y: list[str], least: float) -> np.ndarray:
     return keep[rows], y_idx[rows]
 
 
-def exclude_contradicted(least: float) -> Callable:
-    """Refit without the labels the out-of-fold classifier contradicts (kept in the
+def _unlikely(model, y: list[str], below: float) -> np.ndarray:
+    """Which kept labels the out-of-fold classifier gives less than ``below`` probability
+    of their own action, among actions with at least ``cv`` examples (an action's first
+    examples have none of their kind in the other folds)."""
+    keep = np.flatnonzero(~model.label_noise_)
+    y_idx = np.searchsorted(model.classes_, np.array(y)[keep])
+    known = np.bincount(y_idx, minlength=len(model.classes_))[y_idx] >= model.cv
+    own = model.oof_proba_[np.arange(len(keep)), y_idx]
+    return keep[known & (own < below)]
+
+
+def _refit_without(select: Callable) -> Callable:
+    """Refit without the labels ``select(model, y)`` picks from a first fit (kept in the
     distance index, as the label-noise test's)."""
 
     def fit(make, X, y):
         model = make().fit(X, y)
         if model.oof_proba_ is None:
             return model
-        rows, _ = _contradicted(model, y, least)
+        rows = select(model, y)
         if not len(rows):
             return model
         mask = np.zeros(len(y), dtype=bool)
@@ -178,6 +189,18 @@ def exclude_contradicted(least: float) -> Callable:
             return make().fit(X, y)
 
     return fit
+
+
+def exclude_unlikely(below: float) -> Callable:
+    """Refit without the labels whose out-of-fold probability is below ``below``: the
+    self-confidence rank of confident learning (Northcutt, Jiang and Chuang, JAIR 2021)
+    with a fixed cut."""
+    return _refit_without(lambda model, y: _unlikely(model, y, below))
+
+
+def exclude_contradicted(least: float) -> Callable:
+    """Refit without the labels the out-of-fold classifier contradicts at >= ``least``."""
+    return _refit_without(lambda model, y: _contradicted(model, y, least)[0])
 
 
 def downweight_contradicted(weight: float) -> Callable:
@@ -208,15 +231,6 @@ def _plain(make, X, y):
     return make().fit(X, y)
 
 
-def _learner(**params: object) -> Callable:
-    """The learner as shipped with some of its parameters set."""
-
-    def fit(make, X, y):
-        return make().set_params(**params).fit(X, y)
-
-    return fit
-
-
 def _with(**parts: object) -> Callable:
     def fit(make, X, y):
         with substituted(**parts):
@@ -241,7 +255,7 @@ REMEDIES: dict[str, Callable] = {
     "exclude labels the out-of-fold classifier contradicts at >= 0.7": exclude_contradicted(0.7),
     "down-weight (0.1) labels the out-of-fold classifier contradicts": downweight_contradicted(0.1),
     **{
-        f"the learner's min_label_probability = {p}": _learner(min_label_probability=p)
+        f"refit without labels the out-of-fold classifier gives < {p}": exclude_unlikely(p)
         for p in (0.05, 0.1, 0.15)
     },
 }
@@ -254,6 +268,17 @@ def _score(model, X_test, y_test, X_own) -> tuple[float, float, int, float]:
     own = float(np.mean([model.decide(x).autonomous for x in X_own]))
     accuracy = float((right & acting).sum() / max(acting.sum(), 1))
     return float(acting.mean()), accuracy, int((acting & ~right).sum()), own
+
+
+def _rank(model, y: list[str], i: int) -> int:
+    """How many of the robot's labels the out-of-fold classifier finds less likely than
+    label ``i`` (0: it is the least likely)."""
+    keep = np.flatnonzero(~model.label_noise_)
+    if not model.label_noise_[i]:
+        y_idx = np.searchsorted(model.classes_, np.array(y)[keep])
+        own = model.oof_proba_[np.arange(len(keep)), y_idx]
+        return int((own < own[np.searchsorted(keep, i)]).sum())
+    return 0  # set aside already: ranked first
 
 
 def study(train: Path, test: Path, flips: int, rng: np.random.Generator) -> list[dict]:
@@ -277,7 +302,7 @@ def study(train: Path, test: Path, flips: int, rng: np.random.Generator) -> list
             make = make_learner_factory(RobotConfig(sc, rid, SessionConfig(session="study")))
             runs.append((make, X, y, X_test, y_test, wrong))
         for name, fit in REMEDIES.items():
-            clean, flipped, flagged, caught = [], [], 0, 0
+            clean, flipped, flagged, caught, ranks = [], [], 0, 0, []
             for make, X, y, X_test, y_test, wrong in runs:
                 model = fit(make, X, y)
                 flagged += int(model.label_noise_.sum())
@@ -288,6 +313,8 @@ def study(train: Path, test: Path, flips: int, rng: np.random.Generator) -> list
                     model = fit(make, X, labels)
                     caught += bool(model.label_noise_[i])
                     flipped.append(_score(model, X_test, y_test, X))
+                    if name == "as shipped" and model.oof_proba_ is not None:
+                        ranks.append(_rank(model, labels, i))
             c, f = np.array(clean).mean(axis=0), np.array(flipped).mean(axis=0)
             rows.append(
                 {
@@ -308,6 +335,13 @@ def study(train: Path, test: Path, flips: int, rng: np.random.Generator) -> list
                 f"wrong caught {caught}/{len(flipped)}",
                 flush=True,
             )
+            if ranks:
+                print(
+                    f"{scen_dir.name:15s} the wrong label by out-of-fold probability of its "
+                    f"action: its robot's least likely in {sum(r == 0 for r in ranks)}, among "
+                    f"the three least likely in {sum(r <= 2 for r in ranks)} of {len(ranks)}",
+                    flush=True,
+                )
     return rows
 
 

@@ -517,27 +517,6 @@ def contradicted_labels(
     return (total >= min_neighbours) & (top != y_idx) & (judged[np.arange(n), top] >= share * total)
 
 
-def unlikely_labels(
-    proba: NDArray[np.float64], y_idx: NDArray[np.intp], least: float, support: int
-) -> NDArray[np.bool_]:
-    """Which demonstrations the classifier, fitted without them, gives less than
-    ``least`` probability of their own action, among actions with at least ``support``
-    examples.
-
-    In sparse data with sharp label steps (Task 3) a wrong key has no consensus of
-    neighbours against it (:func:`contradicted_labels`), but the out-of-fold classifier
-    puts it last: on 90 wrong labels put into finished Task 3 robots' data, it was the
-    least likely label of its robot's in 46 and among its three least likely in 76
-    (docs/learner.md, "One wrong label in sparse data"). This
-    is the out-of-fold "self-confidence" rank of confident learning (Northcutt, Jiang and
-    Chuang, JAIR 2021) with a fixed cut. An action with fewer examples is not judged:
-    there a low probability means "too few examples" (its first example has none of its
-    kind in the other folds).
-    """
-    known = np.bincount(y_idx, minlength=proba.shape[1])[y_idx] >= support
-    return known & (proba[np.arange(len(y_idx)), y_idx] < least)
-
-
 def boundary_thresholds(
     proba: NDArray[np.float64],
     y_idx: NDArray[np.intp],
@@ -676,11 +655,6 @@ class CBALearner(BaseEstimator):
       action nor sets a threshold the robot can never exceed. Repeated, it is believed:
       two or more such labels among five neighbours are a boundary. ``None`` turns
       this off.
-    - unlikely labels (``min_label_probability``, None: off): a demonstration whose
-      action the out-of-fold classifier gives less than this probability, its action
-      having at least ``cv`` examples, is set aside in the same way (marked in
-      ``label_noise_``, the classifier refitted once without it; :func:`unlikely_labels`).
-      For sparse data with sharp label steps, where neighbours give no consensus.
 
     Edge cases:
 
@@ -717,7 +691,6 @@ class CBALearner(BaseEstimator):
         min_confidence_threshold: float = 0.0,
         max_confidence_threshold: float = 0.95,
         label_noise_share: float = 0.8,
-        min_label_probability: float | None = None,
         cv: int = 5,
         random_state: int | None = None,
         C: float = 1.0,
@@ -736,7 +709,6 @@ class CBALearner(BaseEstimator):
         self.min_confidence_threshold = min_confidence_threshold
         self.max_confidence_threshold = max_confidence_threshold
         self.label_noise_share = label_noise_share
-        self.min_label_probability = min_label_probability
         self.cv = cv
         self.random_state = random_state
         self.C = C
@@ -816,13 +788,6 @@ class CBALearner(BaseEstimator):
         is_share = isinstance(share, Real) and not isinstance(share, bool) and 0.5 < share <= 1
         if not (share is None or is_share):
             raise ConfigError("label_noise_share", f"must be None or in (0.5, 1], got {share!r}")
-        least = self.min_label_probability
-        if least is not None and (
-            isinstance(least, bool) or not isinstance(least, Real) or not 0.0 < least < 0.5
-        ):
-            raise ConfigError(
-                "min_label_probability", f"must be None or in (0, 0.5), got {least!r}"
-            )
         if not (isinstance(self.cv, int) and not isinstance(self.cv, bool) and self.cv >= 2):
             raise ConfigError("cv", f"must be an int >= 2, got {self.cv!r}")
         rs = self.random_state
@@ -959,22 +924,27 @@ class CBALearner(BaseEstimator):
                 float(self.label_noise_share),
                 self.cv,
             )
-        classes, y_idx = self._fit_classifier(estimator, Xs, labels)
-        if self.min_label_probability is not None and self.oof_proba_ is not None:
-            # labels the classifier, fitted without them, finds unlikely: refitted without
-            unlikely = unlikely_labels(
-                self.oof_proba_, y_idx, float(self.min_label_probability), self.cv
-            )
-            if unlikely.any():
-                self.label_noise_[np.flatnonzero(~self.label_noise_)[unlikely]] = True
-                classes, y_idx = self._fit_classifier(estimator, Xs, labels)
+        keep = ~self.label_noise_
+        Xs = Xs[keep]
+        classes, y_idx = np.unique(np.array(labels, dtype=str)[keep], return_inverse=True)
+        self.classes_ = classes
         n = len(y_idx)
 
         names = tuple(str(c) for c in classes)
         proba: Proba | None = None
         table: tuple[tuple[float, ...], ...] = ()
-        if self.classifier_ is not None:
-            assert self.oof_proba_ is not None
+        if len(classes) >= 2:
+            try:
+                self.classifier_ = estimator.fit(Xs, classes[y_idx])
+                if type(self.classifier_) is CalibratedSVC:  # its calibration's folds
+                    self.oof_proba_ = self.classifier_.oof_proba_
+                else:
+                    rng = check_random_state(self.random_state)
+                    self.oof_proba_ = _out_of_fold_proba(
+                        estimator, Xs, y_idx, classes, min(self.cv, n), rng
+                    )
+            except Exception as exc:  # a user-supplied classifier may fail in any way
+                raise LearnerError(f"classifier failed to fit: {exc}") from exc
             self.confidence_thresholds_, self.boundary_errors_ = boundary_thresholds(
                 self.oof_proba_,
                 y_idx,
@@ -1005,33 +975,6 @@ class CBALearner(BaseEstimator):
             exact_far=far,
         )
         return self
-
-    def _fit_classifier(
-        self, estimator: Any, Xs: NDArray[np.float64], labels: list[str]
-    ) -> tuple[NDArray[np.str_], NDArray[np.intp]]:
-        """Fit the classifier and its out-of-fold probabilities on the labels not set
-        aside as label noise (none with fewer than two actions); returns their classes
-        and class indices."""
-        keep = ~self.label_noise_
-        Xs = Xs[keep]
-        classes, y_idx = np.unique(np.array(labels, dtype=str)[keep], return_inverse=True)
-        self.classes_ = classes
-        self.classifier_ = None
-        self.oof_proba_ = None
-        if len(classes) < 2:
-            return classes, y_idx
-        try:
-            self.classifier_ = estimator.fit(Xs, classes[y_idx])
-            if type(self.classifier_) is CalibratedSVC:  # its calibration's folds
-                self.oof_proba_ = self.classifier_.oof_proba_
-            else:
-                rng = check_random_state(self.random_state)
-                self.oof_proba_ = _out_of_fold_proba(
-                    estimator, Xs, y_idx, classes, min(self.cv, len(y_idx)), rng
-                )
-        except Exception as exc:  # a user-supplied classifier may fail in any way
-            raise LearnerError(f"classifier failed to fit: {exc}") from exc
-        return classes, y_idx
 
     def neighbour_labels(self, x: ArrayLike, k: int) -> list[str]:
         """The actions of the ``k`` stored demonstrations nearest ``x`` within the distance

@@ -526,9 +526,6 @@ def test_decide_before_fit_and_bad_states() -> None:
         ({"label_noise_share": 0.5}, "label_noise_share"),
         ({"label_noise_share": True}, "label_noise_share"),
         ({"label_noise_share": 1.5}, "label_noise_share"),
-        ({"min_label_probability": 0.0}, "min_label_probability"),
-        ({"min_label_probability": 0.5}, "min_label_probability"),
-        ({"min_label_probability": True}, "min_label_probability"),
         ({"min_distance_threshold": -0.1}, "min_distance_threshold"),
         ({"min_distance_threshold": 1.0}, "min_distance_threshold"),
         ({"max_distance_threshold": 0.05}, "max_distance_threshold"),  # not above the floor
@@ -565,7 +562,6 @@ def test_get_params_set_params_round_trip() -> None:
         "min_confidence_threshold": 0.5,
         "max_confidence_threshold": 0.9,
         "label_noise_share": 0.9,
-        "min_label_probability": 0.1,
         "cv": 3,
         "random_state": 42,
         "C": 10.0,
@@ -884,34 +880,3 @@ def test_platt_sigmoid_minimises_the_same_loss_as_sklearn(n: int) -> None:
     ref_a, ref_b = _sigmoid_calibration(f, positive.astype(float))
     assert a == pytest.approx(ref_a, abs=1e-4)
     assert b == pytest.approx(ref_b, abs=1e-4)
-
-
-def _step_data(rng: np.random.Generator, n: int = 60) -> tuple[np.ndarray, list[str]]:
-    """Sparse states with a sharp step: action L below a = 5, R from it."""
-    X = np.column_stack([rng.integers(0, 11, n), rng.integers(0, 11, n)]).astype(float)
-    return X, ["L" if a < 5 else "R" for a in X[:, 0]]
-
-
-def test_a_lone_wrong_label_the_classifier_finds_unlikely_is_set_aside() -> None:
-    X, y = _step_data(np.random.default_rng(3))
-    i = int(np.argmin(X[:, 0]))  # deep on the L side
-    wrong = list(y)
-    wrong[i] = "R"
-    params = {"C": 1000.0, "label_noise_share": None, "random_state": 0}
-    believed = CBALearner("svm", **params).fit(X, wrong)
-    doubted = CBALearner("svm", min_label_probability=0.1, **params).fit(X, wrong)
-    assert not believed.label_noise_[i]
-    assert np.flatnonzero(doubted.label_noise_).tolist() == [i]
-    assert doubted.decide(X[i]).action == "L"
-    assert len(doubted.oof_proba_) == len(y) - 1  # refitted without it
-
-
-def test_an_action_with_few_examples_is_never_unlikely() -> None:
-    X, y = _step_data(np.random.default_rng(3))
-    X = np.vstack([X, [[20.0, 0.0]]])  # a new action's first example: none like it in any fold
-    y = [*y, "N"]
-    learner = CBALearner(
-        "svm", C=1000.0, label_noise_share=None, min_label_probability=0.1, random_state=0
-    ).fit(X, y)
-    assert not learner.label_noise_[-1]
-    assert "N" in learner.classes_
