@@ -154,7 +154,7 @@ class TreeMemory:
 COORDINATION = ("shared", "comm")
 
 
-REASONS = ("no_data", "far_from_data", "low_confidence", "nothing_new")
+REASONS = ("no_data", "far_from_data", "low_confidence", "doubted_label", "nothing_new")
 
 
 def _per_robot(trials: list[dict[str, Any]], metric) -> list[float]:

@@ -517,6 +517,40 @@ def contradicted_labels(
     return (total >= min_neighbours) & (top != y_idx) & (judged[np.arange(n), top] >= share * total)
 
 
+def unlikely_labels(
+    proba: NDArray[np.float64], y_idx: NDArray[np.intp], least: float, support: int
+) -> NDArray[np.bool_]:
+    """Which demonstrations the classifier, fitted without them, gives less than
+    ``least`` probability of their own action, among actions with at least ``support``
+    examples.
+
+    In sparse data with sharp label steps (Task 3) a wrong key has no consensus of
+    neighbours against it (:func:`contradicted_labels`), but the out-of-fold classifier
+    ranks it last or nearly so: of 90 wrong labels put into finished Task 3 robots'
+    data, it was its robot's least likely label in 54 and among its three least likely
+    in 71 (docs/learner.md, "One wrong label in sparse data"). This is the out-of-fold
+    "self-confidence" rank of confident learning (Northcutt, Jiang and Chuang, JAIR
+    2021) with a fixed cut. An action with fewer examples is not judged: there a low
+    probability means "too few examples" (its first example has none of its kind in
+    the other folds).
+    """
+    known = np.bincount(y_idx, minlength=proba.shape[1])[y_idx] >= support
+    return known & (proba[np.arange(len(y_idx)), y_idx] < least)
+
+
+def confirmed_labels(
+    points: NDArray[np.float64], labels: NDArray[np.str_], which: NDArray[np.intp]
+) -> NDArray[np.bool_]:
+    """For each demonstration in ``which``: whether another demonstration shows the very
+    same state (distance 0) with the same action. A label the teacher has given twice
+    for one state is believed, however unlikely the classifier finds it."""
+    out = np.zeros(len(which), dtype=bool)
+    for k, i in enumerate(which):
+        same = (points == points[i]).all(axis=1) & (labels == labels[i])
+        out[k] = same.sum() > 1
+    return out
+
+
 def boundary_thresholds(
     proba: NDArray[np.float64],
     y_idx: NDArray[np.intp],
@@ -655,6 +689,17 @@ class CBALearner(BaseEstimator):
       action nor sets a threshold the robot can never exceed. Repeated, it is believed:
       two or more such labels among five neighbours are a boundary. ``None`` turns
       this off.
+    - doubted labels (``min_label_probability``, None: off): a demonstration whose action
+      the out-of-fold classifier gives less than this probability, its action having at
+      least ``cv`` examples (:func:`unlikely_labels`), is doubted (``doubted_labels_``)
+      unless the same state was shown with the same action again
+      (:func:`confirmed_labels`). The classifier is refitted once without the doubted
+      labels, and the robot asks (DOUBTED_LABEL) wherever a doubted label is nearer than
+      every other demonstration: a wrong key then teaches nothing, and a right label
+      seen once at a rare state is asked about again instead of being acted against.
+      The teacher's answer there lies at least as near as the doubted label, so the doubt
+      is asked about once per state. For sparse data with sharp label steps, where
+      neighbours give no consensus against a wrong key.
 
     Edge cases:
 
@@ -691,6 +736,7 @@ class CBALearner(BaseEstimator):
         min_confidence_threshold: float = 0.0,
         max_confidence_threshold: float = 0.95,
         label_noise_share: float = 0.8,
+        min_label_probability: float | None = None,
         cv: int = 5,
         random_state: int | None = None,
         C: float = 1.0,
@@ -709,6 +755,7 @@ class CBALearner(BaseEstimator):
         self.min_confidence_threshold = min_confidence_threshold
         self.max_confidence_threshold = max_confidence_threshold
         self.label_noise_share = label_noise_share
+        self.min_label_probability = min_label_probability
         self.cv = cv
         self.random_state = random_state
         self.C = C
@@ -788,6 +835,13 @@ class CBALearner(BaseEstimator):
         is_share = isinstance(share, Real) and not isinstance(share, bool) and 0.5 < share <= 1
         if not (share is None or is_share):
             raise ConfigError("label_noise_share", f"must be None or in (0.5, 1], got {share!r}")
+        least = self.min_label_probability
+        if least is not None and (
+            isinstance(least, bool) or not isinstance(least, Real) or not 0.0 < least < 0.5
+        ):
+            raise ConfigError(
+                "min_label_probability", f"must be None or in (0, 0.5), got {least!r}"
+            )
         if not (isinstance(self.cv, int) and not isinstance(self.cv, bool) and self.cv >= 2):
             raise ConfigError("cv", f"must be an int >= 2, got {self.cv!r}")
         rs = self.random_state
@@ -871,6 +925,7 @@ class CBALearner(BaseEstimator):
         self.confidence_thresholds_: dict[tuple[str, str], float] = {}
         self.boundary_errors_: dict[tuple[str, str], int] = {}
         self.label_noise_ = np.zeros(n, dtype=bool)
+        self.doubted_labels_ = np.zeros(n, dtype=bool)
         default = float(self.default_confidence_threshold)
         if n == 0:
             self.mean_ = np.zeros(d)
@@ -924,27 +979,27 @@ class CBALearner(BaseEstimator):
                 float(self.label_noise_share),
                 self.cv,
             )
-        keep = ~self.label_noise_
-        Xs = Xs[keep]
-        classes, y_idx = np.unique(np.array(labels, dtype=str)[keep], return_inverse=True)
-        self.classes_ = classes
+        classes, y_idx = self._fit_classifier(estimator, Xs, labels)
+        doubted_points: NDArray[np.float64] | None = None
+        if self.min_label_probability is not None and self.oof_proba_ is not None:
+            # labels the classifier, fitted without them, finds unlikely: refitted without
+            # them, and asked about where they are the nearest demonstration
+            kept = np.flatnonzero(~self.label_noise_)
+            unlikely = kept[
+                unlikely_labels(self.oof_proba_, y_idx, float(self.min_label_probability), self.cv)
+            ]
+            unlikely = unlikely[~confirmed_labels(Xd, np.array(labels, dtype=str), unlikely)]
+            if len(unlikely):
+                self.doubted_labels_[unlikely] = True
+                doubted_points = Xd[unlikely]
+                classes, y_idx = self._fit_classifier(estimator, Xs, labels)
         n = len(y_idx)
 
         names = tuple(str(c) for c in classes)
         proba: Proba | None = None
         table: tuple[tuple[float, ...], ...] = ()
-        if len(classes) >= 2:
-            try:
-                self.classifier_ = estimator.fit(Xs, classes[y_idx])
-                if type(self.classifier_) is CalibratedSVC:  # its calibration's folds
-                    self.oof_proba_ = self.classifier_.oof_proba_
-                else:
-                    rng = check_random_state(self.random_state)
-                    self.oof_proba_ = _out_of_fold_proba(
-                        estimator, Xs, y_idx, classes, min(self.cv, n), rng
-                    )
-            except Exception as exc:  # a user-supplied classifier may fail in any way
-                raise LearnerError(f"classifier failed to fit: {exc}") from exc
+        if self.classifier_ is not None:
+            assert self.oof_proba_ is not None
             self.confidence_thresholds_, self.boundary_errors_ = boundary_thresholds(
                 self.oof_proba_,
                 y_idx,
@@ -973,8 +1028,39 @@ class CBALearner(BaseEstimator):
             default_threshold=default,
             labelled=labelled,
             exact_far=far,
+            doubted=None if doubted_points is None else NearestIndex(doubted_points),
+            trusted=None
+            if doubted_points is None
+            else NearestIndex(np.unique(Xd[~self.doubted_labels_], axis=0)),
         )
         return self
+
+    def _fit_classifier(
+        self, estimator: Any, Xs: NDArray[np.float64], labels: list[str]
+    ) -> tuple[NDArray[np.str_], NDArray[np.intp]]:
+        """Fit the classifier and its out-of-fold probabilities on the labels neither
+        set aside as label noise nor doubted (no classifier with fewer than two actions);
+        returns their classes and class indices."""
+        keep = ~(self.label_noise_ | self.doubted_labels_)
+        Xs = Xs[keep]
+        classes, y_idx = np.unique(np.array(labels, dtype=str)[keep], return_inverse=True)
+        self.classes_ = classes
+        self.classifier_ = None
+        self.oof_proba_ = None
+        if len(classes) < 2:
+            return classes, y_idx
+        try:
+            self.classifier_ = estimator.fit(Xs, classes[y_idx])
+            if type(self.classifier_) is CalibratedSVC:  # its calibration's folds
+                self.oof_proba_ = self.classifier_.oof_proba_
+            else:
+                rng = check_random_state(self.random_state)
+                self.oof_proba_ = _out_of_fold_proba(
+                    estimator, Xs, y_idx, classes, min(self.cv, len(y_idx)), rng
+                )
+        except Exception as exc:  # a user-supplied classifier may fail in any way
+            raise LearnerError(f"classifier failed to fit: {exc}") from exc
+        return classes, y_idx
 
     def neighbour_labels(self, x: ArrayLike, k: int) -> list[str]:
         """The actions of the ``k`` stored demonstrations nearest ``x`` within the distance

@@ -97,6 +97,7 @@ class Reason(StrEnum):
     FAR_FROM_DATA = "far_from_data"
     NO_DATA = "no_data"
     NOTHING_NEW = "nothing_new"  # a confident send of values the teammate already has
+    DOUBTED_LABEL = "doubted_label"  # nearest a label the classifier doubts: asked again
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,6 +269,9 @@ class Policy:
     labelled: tuple[NearestIndex, NDArray[np.str_]] | None  # every demonstration, repeats too
     # a nearest distance from here on means exact values never demonstrated: reported inf
     exact_far: float = math.inf
+    # the doubted labels' states and every other demonstrated state (both or neither)
+    doubted: NearestIndex | None = None
+    trusted: NearestIndex | None = None
 
     def decide(self, x: ArrayLike) -> Decision:
         """The policy's answer for state ``x`` (raw feature units, shape (d,))."""
@@ -307,11 +311,25 @@ class Policy:
             reason = Reason.FAR_FROM_DATA
         elif confidence <= threshold:
             reason = Reason.LOW_CONFIDENCE
+        elif self._doubted_nearest(x):
+            reason = Reason.DOUBTED_LABEL
         else:
             reason = Reason.CONFIDENT
         return Decision(
             action, confidence, boundary, threshold, distance, self.distance_threshold, reason
         )
+
+    def _doubted_nearest(self, x: NDArray[np.float64]) -> bool:
+        """Whether a doubted label lies within the distance threshold of ``x`` and nearer
+        than every other demonstration (a tie goes to the others: a later answer at the
+        doubted state settles it)."""
+        if self.doubted is None or self.trusted is None:
+            return False
+        xd = x / self.distance_scale
+        near = self.doubted.nearest(xd)
+        if near > self.distance_threshold or near >= self.exact_far:
+            return False
+        return len(self.trusted) == 0 or near < self.trusted.nearest(xd)
 
     def neighbour_labels(self, x: ArrayLike, k: int) -> list[str]:
         """The actions of the ``k`` stored demonstrations nearest state ``x`` that lie

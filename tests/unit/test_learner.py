@@ -526,6 +526,9 @@ def test_decide_before_fit_and_bad_states() -> None:
         ({"label_noise_share": 0.5}, "label_noise_share"),
         ({"label_noise_share": True}, "label_noise_share"),
         ({"label_noise_share": 1.5}, "label_noise_share"),
+        ({"min_label_probability": 0.0}, "min_label_probability"),
+        ({"min_label_probability": 0.5}, "min_label_probability"),
+        ({"min_label_probability": True}, "min_label_probability"),
         ({"min_distance_threshold": -0.1}, "min_distance_threshold"),
         ({"min_distance_threshold": 1.0}, "min_distance_threshold"),
         ({"max_distance_threshold": 0.05}, "max_distance_threshold"),  # not above the floor
@@ -562,6 +565,7 @@ def test_get_params_set_params_round_trip() -> None:
         "min_confidence_threshold": 0.5,
         "max_confidence_threshold": 0.9,
         "label_noise_share": 0.9,
+        "min_label_probability": 0.1,
         "cv": 3,
         "random_state": 42,
         "C": 10.0,
@@ -880,3 +884,57 @@ def test_platt_sigmoid_minimises_the_same_loss_as_sklearn(n: int) -> None:
     ref_a, ref_b = _sigmoid_calibration(f, positive.astype(float))
     assert a == pytest.approx(ref_a, abs=1e-4)
     assert b == pytest.approx(ref_b, abs=1e-4)
+
+
+def _step_data(rng: np.random.Generator, n: int = 60) -> tuple[np.ndarray, list[str]]:
+    """Sparse distinct states with a sharp step: action L below a = 5, R from it."""
+    grid = np.array([(a, b) for a in range(11) for b in range(11)], dtype=float)
+    X = grid[rng.choice(len(grid), n, replace=False)]
+    return X, ["L" if a < 5 else "R" for a in X[:, 0]]
+
+
+DOUBTING = {"C": 1000.0, "label_noise_share": None, "random_state": 0}
+
+
+def test_a_lone_wrong_label_is_doubted_and_asked_about_where_it_is_nearest() -> None:
+    X, y = _step_data(np.random.default_rng(1))
+    i = int(np.argmin(X[:, 0]))  # deep on the L side
+    wrong = list(y)
+    wrong[i] = "R"
+    believed = CBALearner("svm", **DOUBTING).fit(X, wrong)
+    doubting = CBALearner("svm", min_label_probability=0.1, **DOUBTING).fit(X, wrong)
+    assert not believed.doubted_labels_.any()
+    assert np.flatnonzero(doubting.doubted_labels_).tolist() == [i]
+    assert len(doubting.oof_proba_) == len(y) - 1  # refitted without it
+    at = doubting.decide(X[i])
+    assert (at.action, at.reason) == ("L", Reason.DOUBTED_LABEL)
+    # elsewhere the doubt is silent: every other demonstrated state is nearer itself
+    others = [j for j in range(len(X)) if j != i]
+    assert all(doubting.decide(X[j]).reason is not Reason.DOUBTED_LABEL for j in others)
+
+
+def test_an_answer_at_the_doubted_state_settles_the_doubt() -> None:
+    X, y = _step_data(np.random.default_rng(1))
+    i = int(np.argmin(X[:, 0]))
+    wrong = list(y)
+    wrong[i] = "R"
+    # the teacher, asked there, gives the right action: nearest is now a trusted label
+    answered = CBALearner("svm", min_label_probability=0.1, **DOUBTING).fit(
+        np.vstack([X, X[i]]), [*wrong, "L"]
+    )
+    d = answered.decide(X[i])
+    assert (d.action, d.reason) == ("L", Reason.CONFIDENT)
+    # or confirms the doubted one: the same state twice with one action is believed
+    confirmed = CBALearner("svm", min_label_probability=0.1, **DOUBTING).fit(
+        np.vstack([X, X[i]]), [*wrong, "R"]
+    )
+    assert not confirmed.doubted_labels_.any()
+
+
+def test_an_action_with_few_examples_is_never_doubted() -> None:
+    X, y = _step_data(np.random.default_rng(1))
+    X = np.vstack([X, [[20.0, 0.0]]])  # a new action's first example: none like it in any fold
+    y = [*y, "N"]
+    learner = CBALearner("svm", min_label_probability=0.1, **DOUBTING).fit(X, y)
+    assert not learner.doubted_labels_[-1]
+    assert "N" in learner.classes_
