@@ -695,10 +695,11 @@ class HubCore:
         self, demo: Demonstration, asked: Request | None, known_wrong: bool, late: bool = False
     ) -> None:
         if asked is not None and asked.request_id == demo.request_id:
-            note = AnswerNote(clip(asked.reason, 32), demo.action == asked.proposed, known_wrong)
+            reason = clip(asked.reason, 32)
+            note = AnswerNote(reason, demo.action == asked.proposed, known_wrong, late)
         else:
-            note = AnswerNote(None, False, False)
-        self._answer_notes[demo.demo_id] = note._replace(late=late)
+            note = AnswerNote(None, False, False, late)
+        self._answer_notes[demo.demo_id] = note
 
     def correct(self, robot_id: str, decision_id: int, action: str, seat: str = LOCAL) -> bool:
         """Send a correction of an autonomous decision; False (nothing sent) if that
