@@ -13,8 +13,10 @@ gets wrong; autonomy on its own training states with a wrong label; how many cor
 labels the remedy set aside (flagged) and how many wrong ones it caught.
 
 The remedies are what-ifs on the learner's internals, substituted for the length of
-this script only: none is in the learner (docs/learner.md says why, the last one after a
-live measurement).
+this script only, each against the scenario's learner without doubted labels
+(``min_label_probability`` off): the learner now doubts what the last ones set aside,
+and asks about it rather than acting (docs/learner.md says why, after two live
+measurements).
 
 Run ``python benchmarks/wrong_label_remedies.py TRAIN TEST`` (``--flips 3``,
 ``--seed 0``); each folder holds one folder per scenario
@@ -162,13 +164,11 @@ def _contradicted(model, y: list[str], least: float) -> np.ndarray:
 
 def _unlikely(model, y: list[str], below: float) -> np.ndarray:
     """Which kept labels the out-of-fold classifier gives less than ``below`` probability
-    of their own action, among actions with at least ``cv`` examples (an action's first
-    examples have none of their kind in the other folds)."""
+    of their own action, among actions with at least ``cv`` examples
+    (:func:`robot_agent.learner.unlikely_labels`)."""
     keep = np.flatnonzero(~model.label_noise_)
     y_idx = np.searchsorted(model.classes_, np.array(y)[keep])
-    known = np.bincount(y_idx, minlength=len(model.classes_))[y_idx] >= model.cv
-    own = model.oof_proba_[np.arange(len(keep)), y_idx]
-    return keep[known & (own < below)]
+    return keep[learner_module.unlikely_labels(model.oof_proba_, y_idx, below, model.cv)]
 
 
 def _refit_without(select: Callable) -> Callable:
@@ -299,7 +299,13 @@ def study(train: Path, test: Path, flips: int, rng: np.random.Generator) -> list
             for _ in range(flips):
                 i = int(rng.integers(len(y)))
                 wrong.append((i, str(rng.choice(sorted({a for a in y if a != y[i]})))))
-            make = make_learner_factory(RobotConfig(sc, rid, SessionConfig(session="study")))
+            scenario_learner = make_learner_factory(
+                RobotConfig(sc, rid, SessionConfig(session="study"))
+            )
+
+            def make(scenario_learner=scenario_learner):
+                return scenario_learner().set_params(min_label_probability=None)
+
             runs.append((make, X, y, X_test, y_test, wrong))
         for name, fit in REMEDIES.items():
             clean, flipped, flagged, caught, ranks = [], [], 0, 0, []
