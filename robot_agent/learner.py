@@ -980,10 +980,12 @@ class CBALearner(BaseEstimator):
                 self.cv,
             )
         classes, y_idx = self._fit_classifier(estimator, Xs, labels)
+        believing: Policy | None = None
         doubted_points: NDArray[np.float64] | None = None
+        trusted_points: NDArray[np.float64] | None = None
         if self.min_label_probability is not None and self.oof_proba_ is not None:
             # labels the classifier, fitted without them, finds unlikely: refitted without
-            # them, and asked about where they are the nearest demonstration
+            # them, and asked about where believing them would decide otherwise
             kept = np.flatnonzero(~self.label_noise_)
             unlikely = kept[
                 unlikely_labels(self.oof_proba_, y_idx, float(self.min_label_probability), self.cv)
@@ -991,13 +993,44 @@ class CBALearner(BaseEstimator):
             unlikely = unlikely[~confirmed_labels(Xd, np.array(labels, dtype=str), unlikely)]
             if len(unlikely):
                 self.doubted_labels_[unlikely] = True
-                doubted_points = Xd[unlikely]
+                trusted_points = np.unique(Xd[~self.doubted_labels_], axis=0)
+                trusted = NearestIndex(trusted_points)
+                # a doubted label whose very state the teacher has labelled since is
+                # settled: that answer is the nearer one and nothing is asked there again
+                open_doubts = Xd[unlikely]
+                if len(trusted_points):
+                    open_doubts = open_doubts[[trusted.nearest(p) > 0 for p in open_doubts]]
+                if len(open_doubts):
+                    doubted_points = open_doubts
+                    believing = self._policy(
+                        classes, y_idx, d, tree, labelled, far, None, None, None
+                    )
                 classes, y_idx = self._fit_classifier(estimator, Xs, labels)
-        n = len(y_idx)
+        self.policy_ = self._policy(
+            classes, y_idx, d, tree, labelled, far, doubted_points, trusted_points, believing
+        )
+        return self
 
+    def _policy(
+        self,
+        classes: NDArray[np.str_],
+        y_idx: NDArray[np.intp],
+        d: int,
+        tree: NearestIndex,
+        labelled: tuple[NearestIndex, NDArray[np.str_]],
+        far: float,
+        doubted: NDArray[np.float64] | None,
+        trusted: NDArray[np.float64] | None,
+        believing: Policy | None,
+    ) -> Policy:
+        """The policy of the classifier just fitted, with its boundaries' thresholds
+        (``confidence_thresholds_``, ``boundary_errors_``), over the fitted distance
+        gate."""
+        default = float(self.default_confidence_threshold)
         names = tuple(str(c) for c in classes)
         proba: Proba | None = None
         table: tuple[tuple[float, ...], ...] = ()
+        self.confidence_thresholds_, self.boundary_errors_ = {}, {}
         if self.classifier_ is not None:
             assert self.oof_proba_ is not None
             self.confidence_thresholds_, self.boundary_errors_ = boundary_thresholds(
@@ -1014,9 +1047,9 @@ class CBALearner(BaseEstimator):
                 tuple(self.confidence_thresholds_.get((a, b), default) for b in names)
                 for a in names
             )
-        self.policy_ = Policy(
+        return Policy(
             n_features=d,
-            n_samples=n,
+            n_samples=len(y_idx),
             mean=self.mean_,
             scale=self.scale_,
             distance_scale=self.distance_scale_,
@@ -1028,12 +1061,10 @@ class CBALearner(BaseEstimator):
             default_threshold=default,
             labelled=labelled,
             exact_far=far,
-            doubted=None if doubted_points is None else NearestIndex(doubted_points),
-            trusted=None
-            if doubted_points is None
-            else NearestIndex(np.unique(Xd[~self.doubted_labels_], axis=0)),
+            doubted=None if doubted is None else NearestIndex(doubted),
+            trusted=None if trusted is None else NearestIndex(trusted),
+            believing=believing,
         )
-        return self
 
     def _fit_classifier(
         self, estimator: Any, Xs: NDArray[np.float64], labels: list[str]

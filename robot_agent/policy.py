@@ -269,9 +269,11 @@ class Policy:
     labelled: tuple[NearestIndex, NDArray[np.str_]] | None  # every demonstration, repeats too
     # a nearest distance from here on means exact values never demonstrated: reported inf
     exact_far: float = math.inf
-    # the doubted labels' states and every other demonstrated state (both or neither)
+    # the open doubted labels' states, every other demonstrated state and the policy of
+    # the classifier that believes the doubted labels (all three or none)
     doubted: NearestIndex | None = None
     trusted: NearestIndex | None = None
+    believing: Policy | None = None
 
     def decide(self, x: ArrayLike) -> Decision:
         """The policy's answer for state ``x`` (raw feature units, shape (d,))."""
@@ -311,7 +313,7 @@ class Policy:
             reason = Reason.FAR_FROM_DATA
         elif confidence <= threshold:
             reason = Reason.LOW_CONFIDENCE
-        elif self._doubted_nearest(x):
+        elif self._doubt_would_change(x, action):
             reason = Reason.DOUBTED_LABEL
         else:
             reason = Reason.CONFIDENT
@@ -319,17 +321,25 @@ class Policy:
             action, confidence, boundary, threshold, distance, self.distance_threshold, reason
         )
 
-    def _doubted_nearest(self, x: NDArray[np.float64]) -> bool:
-        """Whether a doubted label lies within the distance threshold of ``x`` and nearer
-        than every other demonstration (a tie goes to the others: a later answer at the
-        doubted state settles it)."""
+    def _doubt_would_change(self, x: NDArray[np.float64], action: str | None) -> bool:
+        """Whether believing the doubted labels could change the decision at ``x``: a
+        doubted label lies within the distance threshold, and either it is nearer than
+        every other demonstration (a tie goes to the others: a later answer at the
+        doubted state settles it) or, at a state not demonstrated itself, the policy
+        that believes the doubted labels would not confidently take the same ``action``."""
         if self.doubted is None or self.trusted is None:
             return False
         xd = x / self.distance_scale
         near = self.doubted.nearest(xd)
         if near > self.distance_threshold or near >= self.exact_far:
             return False
-        return len(self.trusted) == 0 or near < self.trusted.nearest(xd)
+        trusted = self.trusted.nearest(xd) if len(self.trusted) else math.inf
+        if near < trusted:
+            return True
+        if trusted == 0 or self.believing is None:  # the teacher's own word for this state
+            return False
+        other = self.believing.decide(x)
+        return other.reason is not Reason.CONFIDENT or other.action != action
 
     def neighbour_labels(self, x: ArrayLike, k: int) -> list[str]:
         """The actions of the ``k`` stored demonstrations nearest state ``x`` that lie

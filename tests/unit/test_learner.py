@@ -32,7 +32,7 @@ from robot_agent.learner import (
     platt_sigmoid,
 )
 from robot_agent.node import RobotConfig, exact_features, feature_widths, make_learner_factory
-from robot_agent.policy import couple_pairwise
+from robot_agent.policy import Policy, couple_pairwise
 from tests.fixtures.paths import BALLSORT, BEACON
 
 CLASSIFIERS = ["svm", "gmm"]
@@ -896,7 +896,7 @@ def _step_data(rng: np.random.Generator, n: int = 60) -> tuple[np.ndarray, list[
 DOUBTING = {"C": 1000.0, "label_noise_share": None, "random_state": 0}
 
 
-def test_a_lone_wrong_label_is_doubted_and_asked_about_where_it_is_nearest() -> None:
+def test_a_lone_wrong_label_is_doubted_and_asked_about_where_believing_it_would_differ() -> None:
     X, y = _step_data(np.random.default_rng(1))
     i = int(np.argmin(X[:, 0]))  # deep on the L side
     wrong = list(y)
@@ -908,9 +908,51 @@ def test_a_lone_wrong_label_is_doubted_and_asked_about_where_it_is_nearest() -> 
     assert len(doubting.oof_proba_) == len(y) - 1  # refitted without it
     at = doubting.decide(X[i])
     assert (at.action, at.reason) == ("L", Reason.DOUBTED_LABEL)
-    # elsewhere the doubt is silent: every other demonstrated state is nearer itself
+    # at every other demonstrated state the teacher's own label stands
     others = [j for j in range(len(X)) if j != i]
     assert all(doubting.decide(X[j]).reason is not Reason.DOUBTED_LABEL for j in others)
+    # between demonstrations, near the doubted one, it asks where believing the doubted
+    # label would not confidently act the same, though another demonstration is nearer
+    grid = [np.array([a, b], dtype=float) for a in range(11) for b in range(11)]
+    demonstrated = {tuple(p) for p in X}
+    scale = doubting.distance_scale_
+    asked = [p for p in grid if doubting.decide(p).reason is Reason.DOUBTED_LABEL]
+    between = [p for p in asked if tuple(p) not in demonstrated]
+    assert between
+    nearer_others = 0
+    for p in between:
+        to_doubted = np.linalg.norm((p - X[i]) / scale)
+        to_others = min(np.linalg.norm((p - X[j]) / scale) for j in others)
+        assert to_doubted <= doubting.distance_threshold_
+        nearer_others += to_others < to_doubted
+        ours, theirs = doubting.decide(p), believed_policy(doubting).decide(p)
+        assert theirs.reason is not Reason.CONFIDENT or theirs.action != ours.action
+    assert nearer_others  # where asking only nearest the doubted label stayed silent
+    # far from the doubted label nothing changes
+    far = [p for p in grid if np.linalg.norm((p - X[i]) / scale) > doubting.distance_threshold_]
+    assert all(doubting.decide(p).reason is not Reason.DOUBTED_LABEL for p in far)
+
+
+def believed_policy(learner: CBALearner) -> Policy:
+    assert learner.policy_.believing is not None
+    return learner.policy_.believing
+
+
+def test_answering_every_request_truthfully_ends_the_doubt() -> None:
+    X, y = _step_data(np.random.default_rng(1))
+    i = int(np.argmin(X[:, 0]))
+    labels = list(y)
+    labels[i] = "R"
+    grid = [np.array([a, b], dtype=float) for a in range(11) for b in range(11)]
+    for _ in range(15):
+        learner = CBALearner("svm", min_label_probability=0.1, **DOUBTING).fit(X, labels)
+        asked = [p for p in grid if learner.decide(p).reason is not Reason.CONFIDENT]
+        if not asked:
+            break
+        X = np.vstack([X, asked[0]])
+        labels.append("L" if asked[0][0] < 5 else "R")
+    assert not asked, "the teacher is asked about the doubt without end"
+    assert all(learner.decide(p).action == ("L" if p[0] < 5 else "R") for p in grid)
 
 
 def test_an_answer_at_the_doubted_state_settles_the_doubt() -> None:
