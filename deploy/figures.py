@@ -20,7 +20,7 @@ REASON_STYLE = {
     "confident": ("tab:green", "acted on its own"),
     "low_confidence": ("tab:orange", "asked: low confidence"),
     "far_from_data": ("tab:red", "asked: far from data"),
-    "doubted_label": ("tab:brown", "asked: nearest a doubted label"),
+    "doubted_label": ("tab:brown", "asked: a doubted label could change it"),
     "no_data": ("tab:gray", "asked: no data"),
     "nothing_new": ("tab:purple", "asked: a send with nothing new"),
 }

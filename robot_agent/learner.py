@@ -694,11 +694,13 @@ class CBALearner(BaseEstimator):
       least ``cv`` examples (:func:`unlikely_labels`), is doubted (``doubted_labels_``)
       unless the same state was shown with the same action again
       (:func:`confirmed_labels`). The classifier is refitted once without the doubted
-      labels, and the robot asks (DOUBTED_LABEL) wherever a doubted label is nearer than
-      every other demonstration: a wrong key then teaches nothing, and a right label
-      seen once at a rare state is asked about again instead of being acted against.
-      The teacher's answer there lies at least as near as the doubted label, so the doubt
-      is asked about once per state. For sparse data with sharp label steps, where
+      labels, and the robot asks (DOUBTED_LABEL) within the distance threshold of a
+      doubted label wherever it is nearer than every other demonstration, and at states
+      not demonstrated themselves where the first fit, which believes the doubted
+      labels, would propose another action: a wrong key then teaches
+      nothing, and a right label seen once at a rare state is asked about instead of
+      being acted against. A doubt whose very state the teacher has labelled since is
+      settled and asks nothing more. For sparse data with sharp label steps, where
       neighbours give no consensus against a wrong key.
 
     Edge cases:

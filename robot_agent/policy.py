@@ -97,7 +97,7 @@ class Reason(StrEnum):
     FAR_FROM_DATA = "far_from_data"
     NO_DATA = "no_data"
     NOTHING_NEW = "nothing_new"  # a confident send of values the teammate already has
-    DOUBTED_LABEL = "doubted_label"  # nearest a label the classifier doubts: asked again
+    DOUBTED_LABEL = "doubted_label"  # believing a doubted label could change the decision
 
 
 @dataclass(frozen=True, slots=True)
@@ -326,7 +326,7 @@ class Policy:
         doubted label lies within the distance threshold, and either it is nearer than
         every other demonstration (a tie goes to the others: a later answer at the
         doubted state settles it) or, at a state not demonstrated itself, the policy
-        that believes the doubted labels would not confidently take the same ``action``."""
+        that believes the doubted labels would propose another action than ``action``."""
         if self.doubted is None or self.trusted is None:
             return False
         xd = x / self.distance_scale
@@ -338,8 +338,8 @@ class Policy:
             return True
         if trusted == 0 or self.believing is None:  # the teacher's own word for this state
             return False
-        other = self.believing.decide(x)
-        return other.reason is not Reason.CONFIDENT or other.action != action
+        # its lower confidence alone is no reason: the doubted labels count as its errors
+        return self.believing.decide(x).action != action
 
     def neighbour_labels(self, x: ArrayLike, k: int) -> list[str]:
         """The actions of the ``k`` stored demonstrations nearest state ``x`` that lie

@@ -912,7 +912,7 @@ def test_a_lone_wrong_label_is_doubted_and_asked_about_where_believing_it_would_
     others = [j for j in range(len(X)) if j != i]
     assert all(doubting.decide(X[j]).reason is not Reason.DOUBTED_LABEL for j in others)
     # between demonstrations, near the doubted one, it asks where believing the doubted
-    # label would not confidently act the same, though another demonstration is nearer
+    # label would propose another action, though another demonstration is nearer
     grid = [np.array([a, b], dtype=float) for a in range(11) for b in range(11)]
     demonstrated = {tuple(p) for p in X}
     scale = doubting.distance_scale_
@@ -926,7 +926,7 @@ def test_a_lone_wrong_label_is_doubted_and_asked_about_where_believing_it_would_
         assert to_doubted <= doubting.distance_threshold_
         nearer_others += to_others < to_doubted
         ours, theirs = doubting.decide(p), believed_policy(doubting).decide(p)
-        assert theirs.reason is not Reason.CONFIDENT or theirs.action != ours.action
+        assert theirs.action != ours.action
     assert nearer_others  # where asking only nearest the doubted label stayed silent
     # far from the doubted label nothing changes
     far = [p for p in grid if np.linalg.norm((p - X[i]) / scale) > doubting.distance_threshold_]
