@@ -113,6 +113,7 @@ class OfferDesk:
         self.corrections = 0
         self.passes = 0
         self.phase = Phase.LEARNING  # as this teacher judges it (the hub has the last word)
+        self.teaching = True  # corrections still taken (Evaluation.teaching), as judged here
         self.outcomes: dict[str, int] = {}
         self.waiting = 0  # other requests waiting, as of the latest offer
 
@@ -204,7 +205,7 @@ class OfferDesk:
 
     @property
     def corrections_enabled(self) -> bool:
-        return self.phase == Phase.LEARNING and self.scenario.teacher.corrections
+        return self.phase != Phase.DONE and self.teaching and self.scenario.teacher.corrections
 
     def correct(self, robot_id: str, decision_id: int, action: str) -> bool:
         """Send a correction; True (the hub refuses a second one of a decision and says
@@ -330,6 +331,7 @@ class TeacherClient:
             self.desk.started_at = self.desk.now
         self.evaluation.on_clock(self.desk.now, env.body.episode)
         self.desk.phase = self.evaluation.phase
+        self.desk.teaching = self.evaluation.teaching
         if not self.done:
             self.teacher.tick(self.desk)  # type: ignore[arg-type]
 
@@ -354,6 +356,7 @@ class TeacherClient:
             view.note_autonomous(status.decision_id, status.action, self.desk.now)
         self.evaluation.on_status(view, status, new_decision, self.desk.truth.get(owner))
         self.desk.phase = self.evaluation.phase
+        self.desk.teaching = self.evaluation.teaching
 
     def _on_action_done(self, key: str, owner: str, env: Any) -> None:
         view = self.desk.robots.get(owner)

@@ -735,7 +735,7 @@ class HubCore:
 
     @property
     def corrections_enabled(self) -> bool:
-        return self.phase == Phase.LEARNING and self.scenario.teacher.corrections
+        return self.evaluation.teaching and self.scenario.teacher.corrections
 
     # -- telemetry and summary --------------------------------------------------------------
     def elapsed(self) -> float:

@@ -32,7 +32,8 @@ Record = Callable[..., None]
 
 class Evaluation:
     """Learning (corrections on) until every robot has learned, then ``eval_episodes``
-    whole episodes judged with corrections off, then done."""
+    whole episodes judged with corrections off, then done. The rest of the episode in
+    which the last robot learned is still taught (:attr:`teaching`)."""
 
     def __init__(
         self,
@@ -190,6 +191,15 @@ class Evaluation:
             )
         view.note_autonomous(decision_id, action, self.now)
         self._on_judged(view, decision_id, action, right)
+
+    @property
+    def teaching(self) -> bool:
+        """Whether a teacher may still correct: learning, or the rest of the episode in
+        which the last robot learned. That rest is not evaluated, and a robot confidently
+        wrong there (waiting at a ball it should sort) would never end it uncorrected."""
+        return self.phase == Phase.LEARNING or (
+            self.phase == Phase.EVALUATING and not self._counts_for_eval()
+        )
 
     def _counts_for_eval(self) -> bool:
         """Evaluation covers whole episodes after the one in which all robots had learned."""

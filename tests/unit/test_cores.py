@@ -565,3 +565,34 @@ def test_only_the_scenarios_robots_hold_the_world_and_only_faster_than_real_time
     finally:
         world.close()
         still.close()
+
+
+def test_corrections_stay_on_for_the_rest_of_the_episode_in_which_the_robots_learned():
+    """Evaluation covers whole episodes after the one in which the last robot learned. A
+    robot confidently wrong in the rest of that one (waiting at a ball it should sort)
+    would never end it if nobody could correct it, and the evaluation would never begin."""
+    from protocol.messages import Status
+    from teacher_hub.evaluation import Evaluation
+    from teacher_hub.views import Phase, RobotView
+
+    scenario = load_scenario(Path(BALLSORT + "task1.toml"))
+    views = {rid: RobotView(rid) for rid in scenario.robot_ids}
+    evaluation = Evaluation(scenario, None, views, lambda *a, **k: None, lambda *a: None)
+    features = scenario.state_names("A")
+
+    def learned(decision_id: int) -> Status:
+        return Status(
+            "autonomous", features, (0.0,) * len(features), "Wait", "Wait", decision_id, 5,
+            "confident", 0.9, 0.5, 0.1, 1.0, 4, 5, 0, 1, 3, True, {}, 0,
+        )  # fmt: skip
+
+    evaluation.on_clock(100.0, 4)
+    for k, view in enumerate(views.values()):
+        assert evaluation.teaching
+        evaluation.on_status(view, learned(k + 1), True, None)
+    assert evaluation.phase == Phase.EVALUATING
+    assert evaluation.teaching, "the episode in which they learned is still taught"
+    evaluation.on_clock(110.0, 4)
+    assert evaluation.teaching
+    evaluation.on_clock(120.0, 5)  # the first evaluation episode
+    assert (evaluation.phase, evaluation.teaching) == (Phase.EVALUATING, False)
