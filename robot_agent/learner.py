@@ -995,15 +995,15 @@ class CBALearner(BaseEstimator):
             unlikely = unlikely[~confirmed_labels(Xd, np.array(labels, dtype=str), unlikely)]
             if len(unlikely):
                 self.doubted_labels_[unlikely] = True
-                trusted_points = np.unique(Xd[~self.doubted_labels_], axis=0)
-                trusted = NearestIndex(trusted_points)
+                others = np.unique(Xd[~self.doubted_labels_], axis=0)
                 # a doubted label whose very state the teacher has labelled since is
                 # settled: that answer is the nearer one and nothing is asked there again
                 open_doubts = Xd[unlikely]
-                if len(trusted_points):
-                    open_doubts = open_doubts[[trusted.nearest(p) > 0 for p in open_doubts]]
+                if len(others):
+                    index = NearestIndex(others)
+                    open_doubts = open_doubts[[index.nearest(p) > 0 for p in open_doubts]]
                 if len(open_doubts):
-                    doubted_points = open_doubts
+                    doubted_points, trusted_points = open_doubts, others
                     believing = self._policy(
                         classes, y_idx, d, tree, labelled, far, None, None, None
                     )

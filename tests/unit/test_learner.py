@@ -966,6 +966,9 @@ def test_an_answer_at_the_doubted_state_settles_the_doubt() -> None:
     )
     d = answered.decide(X[i])
     assert (d.action, d.reason) == ("L", Reason.CONFIDENT)
+    assert answered.doubted_labels_[i], "still left out of the classifier"
+    policy = answered.policy_
+    assert (policy.doubted, policy.trusted, policy.believing) == (None, None, None)
     # or confirms the doubted one: the same state twice with one action is believed
     confirmed = CBALearner("svm", min_label_probability=0.1, **DOUBTING).fit(
         np.vstack([X, X[i]]), [*wrong, "R"]
