@@ -538,6 +538,27 @@ def unlikely_labels(
     return known & (proba[np.arange(len(y_idx)), y_idx] < least)
 
 
+def gainsaid_labels(
+    points: NDArray[np.float64],
+    labels: NDArray[np.str_],
+    which: NDArray[np.intp],
+    radius: float,
+) -> NDArray[np.bool_]:
+    """For each demonstration in ``which``: whether a demonstration of another action lies
+    within ``radius`` of it.
+
+    A low out-of-fold probability means "wrong" only where nearby data shows another
+    action; far from every other action's demonstrations, the label is merely new. A
+    Gaussian mixture fitted without a lone state's label gives it next to nothing
+    whatever it is, right or wrong (docs/learner.md, "One wrong label in sparse data").
+    """
+    out = np.zeros(len(which), dtype=bool)
+    for k, i in enumerate(which):
+        near = np.linalg.norm(points - points[i], axis=1) <= radius
+        out[k] = bool((labels[near] != labels[i]).any())
+    return out
+
+
 def confirmed_labels(
     points: NDArray[np.float64], labels: NDArray[np.str_], which: NDArray[np.intp]
 ) -> NDArray[np.bool_]:
@@ -691,8 +712,9 @@ class CBALearner(BaseEstimator):
       this off.
     - doubted labels (``min_label_probability``, None: off): a demonstration whose action
       the out-of-fold classifier gives less than this probability, its action having at
-      least ``cv`` examples (:func:`unlikely_labels`), is doubted (``doubted_labels_``)
-      unless the same state was shown with the same action again
+      least ``cv`` examples (:func:`unlikely_labels`) and another action shown within the
+      distance threshold of it (:func:`gainsaid_labels`), is doubted
+      (``doubted_labels_``) unless the same state was shown with the same action again
       (:func:`confirmed_labels`). The classifier is refitted once without the doubted
       labels, and the robot asks (DOUBTED_LABEL) within the distance threshold of a
       doubted label wherever it is nearer than every other demonstration, and at states
@@ -993,6 +1015,9 @@ class CBALearner(BaseEstimator):
                 unlikely_labels(self.oof_proba_, y_idx, float(self.min_label_probability), self.cv)
             ]
             unlikely = unlikely[~confirmed_labels(Xd, np.array(labels, dtype=str), unlikely)]
+            unlikely = unlikely[
+                gainsaid_labels(Xd, np.array(labels, dtype=str), unlikely, self.distance_threshold_)
+            ]
             if len(unlikely):
                 self.doubted_labels_[unlikely] = True
                 others = np.unique(Xd[~self.doubted_labels_], axis=0)

@@ -976,6 +976,28 @@ def test_an_answer_at_the_doubted_state_settles_the_doubt() -> None:
     assert not confirmed.doubted_labels_.any()
 
 
+def test_a_label_no_other_action_is_near_is_new_not_doubted() -> None:
+    # Task 2's shape: colour clusters and a flag, each declared one width wide; a
+    # Gaussian mixture gives any lone state's label next to nothing out of fold
+    rng = np.random.default_rng(3)
+
+    def cluster(colour: float, flag: float, n: int) -> np.ndarray:
+        return np.column_stack([colour + rng.normal(0, 3.0, n), np.full(n, flag)])
+
+    X = np.vstack([cluster(50, 0, 12), cluster(200, 0, 12), cluster(50, 1, 6), [[200.0, 1.0]]])
+    y = ["L"] * 12 + ["R"] * 12 + ["P"] * 6 + ["L"]  # the last: a right label, alone
+    wrong = 3  # inside the L cluster, R there is a slip
+    y[wrong] = "R"
+    params = {"feature_widths": [255.0, 1.0], "max_distance_threshold": 0.5}
+    params |= {"label_noise_share": None, "random_state": 0}  # the doubt alone
+    learner = CBALearner("gmm", min_label_probability=0.1, **params).fit(X, y)
+    believing = CBALearner("gmm", **params).fit(X, y)
+    own = believing.oof_proba_[np.arange(len(y)), np.searchsorted(believing.classes_, y)]
+    assert own[-1] < 0.1 and own[wrong] < 0.1  # the probability alone cannot tell them apart
+    assert np.flatnonzero(learner.doubted_labels_).tolist() == [wrong]
+    assert learner.decide(X[-1]).action == "L"
+
+
 def test_an_action_with_few_examples_is_never_doubted() -> None:
     X, y = _step_data(np.random.default_rng(1))
     X = np.vstack([X, [[20.0, 0.0]]])  # a new action's first example: none like it in any fold
