@@ -56,12 +56,13 @@ SHIPPED = {
 @contextmanager
 def substituted(**parts: object) -> Iterator[None]:
     """The learner module with some of its parts replaced, restored on exit."""
+    shipped = {name: getattr(learner_module, name) for name in parts}
     try:
         for name, part in parts.items():
             setattr(learner_module, name, part)
         yield
     finally:
-        for name, part in SHIPPED.items():
+        for name, part in shipped.items():
             setattr(learner_module, name, part)
 
 

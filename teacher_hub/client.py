@@ -124,16 +124,18 @@ class OfferDesk:
             offer.robot_id, offer.request_id, offer.opened_at, self.now, offer.confidence
         )
         view = self.robots[offer.robot_id]
-        view.request = Request(  # the request as the robot sent it, for the screen
-            offer.request_id,
-            True,
-            offer.reason,
-            offer.features,
-            offer.state,
-            offer.actions,
-            offer.proposed,
-            offer.confidence,
-            offer.opened_at,
+        view.open_request(
+            Request(  # the request as the robot sent it, for the screen
+                offer.request_id,
+                True,
+                offer.reason,
+                offer.features,
+                offer.state,
+                offer.actions,
+                offer.proposed,
+                offer.confidence,
+                offer.opened_at,
+            )
         )
 
     def closed(self, msg: OfferClosed) -> bool:
@@ -342,6 +344,7 @@ class TeacherClient:
             if rid in self.desk.robots and isinstance(truth, dict):
                 self.desk.truth[rid] = truth
                 self.desk.truth_at[rid] = env.time
+                self.desk.robots[rid].remember_truth(env.time, truth)
 
     def _on_status(self, key: str, owner: str, env: Any) -> None:
         view = self.desk.robots.get(owner)

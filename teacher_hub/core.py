@@ -251,6 +251,7 @@ class HubCore:
                     if rid in self.robots and isinstance(t, dict):
                         self.truth[rid] = t
                         self.truth_at[rid] = env.time
+                        self.robots[rid].remember_truth(env.time, t)
             elif env is not None:
                 self.rejections.reject(key, f"sender {env.sender!r} may not send ground truth")
             return
@@ -327,7 +328,7 @@ class HubCore:
             view.asked[clip(req.reason, 32)] += 1
             view.hovering += req.hovering
             self.evaluation.on_request_opened(view)
-            view.request = req
+            view.open_request(req)
             self._set_pending(
                 rid,
                 PendingRequest(

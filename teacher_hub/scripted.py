@@ -3,15 +3,15 @@
 It serves one robot at a time: picks a pending request with the hub's selection
 function, takes a sampled response time (simulation seconds, longer with a longer
 queue for the human-like model) and demonstrates the oracle's action for the state it
-judged: the one it read when it started to look (``look = "start"``, both models; it
-waits for ground truth at least as new as the request), or the one it sees as it
-answers (``"answer"``). A request the robot withdraws while the teacher judges it is
-dropped, or with ``answer_withdrawn`` still answered (a late answer, which the robot
-stores without executing). With
-``mistake_rate`` it names a wrong action instead. When no request is pending it watches
-autonomous actions: a wrong one that finishes while it is free is corrected after
-``notice_delay`` (plus a sampled correction time); mistakes made while it is busy with
-another robot go unnoticed.
+judged: the request's own (``look = "start"``, both models), the robot's state when it
+asked with the ground truth of that observation, as a person reads the request on the
+screen; or the one it sees as it answers (``"answer"``). A request the robot withdraws
+while the teacher judges it is dropped, or with ``answer_withdrawn`` still answered (a
+late answer, which the robot stores without executing). With ``mistake_rate`` it names
+a wrong action instead. When no request is pending it watches autonomous actions: a
+wrong one that finishes while it is free is corrected after ``notice_delay`` (plus a
+sampled correction time); mistakes made while it is busy with another robot go
+unnoticed.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ class ScriptedTeacher:
         now = hub.now
         job = self.job
         if job is not None and job.kind == "request" and job.seen is None and self._at_start:
-            job.seen = self._look(hub, job.robot_id, since=job.opened_at)
+            job.seen = self._look_at_request(hub, job.robot_id, job.request_id, job.opened_at)
         if self.job is not None and now >= self.job.done_at:
             self._finish(hub)
         if self.job is None:
@@ -100,6 +100,19 @@ class ScriptedTeacher:
     @property
     def _at_start(self) -> bool:
         return self.spec.look == "start"
+
+    def _look_at_request(
+        self, hub: HubCore, rid: str, request_id: int, opened_at: float
+    ) -> tuple[dict, dict[str, float], float] | None:
+        """What the request shows, as a person reads it on the screen: the robot's state
+        when it asked, judged by the truth of that very observation, so the answer names
+        ``opened_at`` and the robot stores the request's own state. Without that truth
+        (never sent, or no longer kept), the newest truth and state since it opened."""
+        asked = hub.robots[rid].request_as_asked(request_id)
+        if asked is not None:
+            state, truth = asked
+            return dict(truth), state, opened_at
+        return self._look(hub, rid, since=opened_at)
 
     def _look(
         self, hub: HubCore, rid: str, since: float = -math.inf
@@ -141,7 +154,9 @@ class ScriptedTeacher:
                 opened_at=req.opened_at,
             )
             if self._at_start:
-                self.job.seen = self._look(hub, req.robot_id, since=req.opened_at)
+                self.job.seen = self._look_at_request(
+                    hub, req.robot_id, req.request_id, req.opened_at
+                )
         elif self.mistakes and self.mistakes[0].noticed_at <= now:
             m = self.mistakes.popleft()
             if not hub.corrections_enabled:

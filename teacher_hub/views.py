@@ -11,6 +11,10 @@ from protocol.messages import Request, Status
 
 __all__ = ["AutonomousAction", "PendingJudgment", "Phase", "RobotView"]
 
+# 30 sim seconds of a robot's observations at 10 Hz: an offer reaches an attached teacher
+# that much after its request opened at most (the hub keeps each open request's own)
+TRUTHS_KEPT = 300
+
 
 @dataclass(frozen=True)
 class AutonomousAction:
@@ -60,6 +64,10 @@ class RobotView:
     sent_after_eval: dict[str, int] = field(default_factory=dict)
     request: Request | None = None  # the open request as the robot sent it (reason, state)
     last_autonomous: AutonomousAction | None = None
+    # ground truth by the sim time of the observation it was taken with, newest last; and
+    # the truth of the open request's own observation
+    truths: OrderedDict[float, Mapping[str, Any]] = field(default_factory=OrderedDict)
+    asked_truth: Mapping[str, Any] | None = None
 
     def note_autonomous(self, decision_id: int, action: str, at: float) -> None:
         last = self.last_autonomous
@@ -81,6 +89,29 @@ class RobotView:
         if self.status is None:
             return {}
         return dict(zip(self.status.features, self.status.state, strict=True))
+
+    def remember_truth(self, at: float, truth: Mapping[str, Any]) -> None:
+        """Keep the truth of the robot's recent observations by their time; the open
+        request's own is kept for as long as it is open."""
+        self.truths[at] = truth
+        self.truths.move_to_end(at)
+        while len(self.truths) > TRUTHS_KEPT:
+            self.truths.popitem(last=False)
+        if self.request is not None and self.request.opened_at == at:
+            self.asked_truth = truth
+
+    def open_request(self, request: Request) -> None:
+        self.request = request
+        self.asked_truth = self.truths.get(request.opened_at)
+
+    def request_as_asked(self, request_id: int) -> tuple[dict[str, float], Mapping] | None:
+        """Open request ``request_id``'s state by feature name and the ground truth its
+        observation was taken in: what a teacher reaching it later judges. None if
+        either is not known (another request is open, or that truth never came)."""
+        asked = self.request
+        if asked is None or asked.request_id != request_id or self.asked_truth is None:
+            return None
+        return dict(zip(asked.features, asked.state, strict=True)), self.asked_truth
 
     def remember_decision(self, status: Status, keep: int = 128) -> None:
         """Keep the state each executed decision saw: the first status naming a decision

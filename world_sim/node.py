@@ -19,6 +19,7 @@ import os
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -212,14 +213,18 @@ class WorldNode:
             started = done.started_at + self.time_offset
             self._send_done(done.robot_id, cmd, not done.error, done.error, started, truth)
             self._send_obs(done.robot_id)
+            self._send_truth((done.robot_id,))
         spec = self.cfg.scenario.world
+        truth_sent = False
         if now >= self._next["obs"]:
             self._next["obs"] = now + spec.obs_period
             for rid in self.cfg.scenario.robot_ids:
                 self._send_obs(rid)
+            self._send_truth(self.cfg.scenario.robot_ids)
+            truth_sent = True
         if now >= self._next["snapshot"]:
             self._next["snapshot"] = now + spec.snapshot_period
-            self.send_snapshot()
+            self.send_snapshot(with_truth=not truth_sent)
         if now >= self._next["clock"]:
             self._next["clock"] = now + spec.clock_period
             self.send_clock(reliable=False)
@@ -241,12 +246,18 @@ class WorldNode:
         while len(recent) > OBS_TRUTH_KEPT:
             recent.popitem(last=False)
 
-    def send_snapshot(self) -> None:
-        truth: dict[str, Any] = {rid: self.world.truth(rid) for rid in self.cfg.scenario.robot_ids}
+    def _send_truth(self, robot_ids: Sequence[str]) -> None:
+        """The ground truth of robots just sent an observation, stamped with its time: a
+        scripted teacher judges a request by the truth its observation was taken in."""
+        truth: dict[str, Any] = {rid: self.world.truth(rid) for rid in robot_ids}
+        self.out.send(self.keys.ground_truth, GroundTruth(truth), reliable=False)
+
+    def send_snapshot(self, with_truth: bool = True) -> None:
         data = self.world.snapshot()
         if self.time_offset or self.episode_offset:  # the drawing shows the published clock
             data = {**data, "time": self.time, "episode": self.episode}
-        self.out.send(self.keys.ground_truth, GroundTruth(truth), reliable=False)
+        if with_truth:
+            self._send_truth(self.cfg.scenario.robot_ids)
         snap = WorldSnapshot(self.cfg.scenario.world.kind, self.episode, data)
         self.out.send(self.keys.snapshot, snap, reliable=False)
 

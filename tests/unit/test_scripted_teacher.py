@@ -7,9 +7,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
+from protocol.messages import Request
 from protocol.scenario import TeacherSpec
 from teacher_hub.scripted import ScriptedTeacher
 from teacher_hub.selection import PendingRequest
+from teacher_hub.views import RobotView
 
 
 def switch_off_lit(robot_id: str, truth: dict, state: dict) -> str:
@@ -23,6 +25,9 @@ class _View:
     def state_dict(self) -> dict[str, float]:
         return dict(self.state)
 
+    def request_as_asked(self, request_id: int) -> None:
+        return None  # no truth of the request's own observation: the fallback
+
 
 @dataclass
 class FakeHub:
@@ -32,7 +37,7 @@ class FakeHub:
     request: PendingRequest | None = None
     truth: dict[str, dict] = field(default_factory=dict)
     truth_at: dict[str, float] = field(default_factory=dict)
-    robots: dict[str, _View] = field(default_factory=dict)
+    robots: dict[str, _View | RobotView] = field(default_factory=dict)
     answers: list[tuple[str, float]] = field(default_factory=list)
     corrections_enabled: bool = True
     queue_length: int = 1
@@ -73,3 +78,53 @@ def test_truth_older_than_the_request_is_not_what_the_teacher_judges(model: str)
     hub.now = teacher.job.done_at
     teacher.tick(hub)
     assert hub.answers == [("SwitchOff", 77.6)]
+
+
+@pytest.mark.parametrize("model", ["fast", "human"])
+def test_the_teacher_judges_the_request_as_asked_with_the_truth_of_its_observation(
+    model: str,
+) -> None:
+    """The robot asks at 40.0 s about a dark reading. By the time the teacher reaches the
+    request, a lamp is lit and the robot's latest status shows it; a person reads the
+    request's own state on the screen, and so does the scripted teacher: it judges the
+    truth of the 40.0 s observation and names that time, so the robot stores the state it
+    asked about (the request's own)."""
+    spec = TeacherSpec(oracle="lamps:switch_off_lit", model=model)
+    teacher = ScriptedTeacher(spec, switch_off_lit, np.random.default_rng(0))
+    view = RobotView("L1")
+    view.remember_truth(39.9, {"lit": True})
+    view.remember_truth(40.0, {"lit": False})
+    view.open_request(
+        Request(
+            9,
+            True,
+            "low_confidence",
+            ("brightness",),
+            (0.12,),
+            ("SwitchOff", "Wait"),
+            "",
+            0.6,
+            40.0,
+        )
+    )
+    view.remember_truth(40.1, {"lit": True})  # newer truth: the world moved on
+    hub = FakeHub(now=45.0, robots={"L1": view})
+    hub.truth["L1"], hub.truth_at["L1"] = {"lit": True}, 45.0
+    hub.request = PendingRequest("L1", 9, opened_at=40.0, received_at=40.02, confidence=0.6)
+    teacher.tick(hub)
+    assert teacher.job is not None
+    assert teacher.job.seen == ({"lit": False}, {"brightness": 0.12}, 40.0)
+    hub.now = teacher.job.done_at
+    teacher.tick(hub)
+    assert hub.answers == [("Wait", 40.0)]
+
+
+def test_the_truth_of_a_request_that_arrives_before_its_observation_truth_is_kept() -> None:
+    view = RobotView("L1")
+    view.open_request(Request(3, True, "no_data", ("b",), (0.5,), ("Wait",), "", 0.0, 12.5))
+    assert view.request_as_asked(3) is None  # its truth is still on its way
+    view.remember_truth(12.5, {"lit": True})
+    for k in range(400):  # kept while the request is open, however long the log runs
+        view.remember_truth(12.6 + k / 10, {"lit": False})
+    assert view.request_as_asked(3) == ({"b": 0.5}, {"lit": True})
+    assert view.request_as_asked(4) is None  # not the open request
