@@ -692,8 +692,11 @@ class WorldSnapshot(Message):
 
 
 class GroundTruth(Message):
-    """Simulator → teacher (simulator-only key): every robot's ground truth now, by robot
-    id, published with each snapshot. The scripted teacher answers requests from it."""
+    """Simulator → teacher (simulator-only key): robots' ground truth now, by robot id,
+    published with every observation (with the periodic ones, one message for every
+    robot; after an action's end, the robot's alone), stamped with that observation's
+    time, and with each snapshot. The scripted teacher judges a request by the truth of
+    the observation it was asked on."""
 
     TYPE: ClassVar[str] = "truth"
     truth: Json
