@@ -48,7 +48,7 @@ from protocol.transport import Closeable, Inbox, Transport, ZenohTransport
 from teacher_hub.evaluation import Evaluation
 from teacher_hub.scripted import ScriptedTeacher
 from teacher_hub.selection import PendingRequest
-from teacher_hub.views import Phase, RobotView
+from teacher_hub.views import TRUTHS_KEPT_BY_TEACHER, Phase, RobotView
 
 __all__ = [
     "AttachedRuntime",
@@ -344,7 +344,7 @@ class TeacherClient:
             if rid in self.desk.robots and isinstance(truth, dict):
                 self.desk.truth[rid] = truth
                 self.desk.truth_at[rid] = env.time
-                self.desk.robots[rid].remember_truth(env.time, truth)
+                self.desk.robots[rid].remember_truth(env.time, truth, TRUTHS_KEPT_BY_TEACHER)
 
     def _on_status(self, key: str, owner: str, env: Any) -> None:
         view = self.desk.robots.get(owner)

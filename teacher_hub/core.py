@@ -47,7 +47,7 @@ from teacher_hub.oracles import Oracle
 from teacher_hub.repair import EditTracker, new_edit
 from teacher_hub.seats import LOCAL, MAX_TEACHERS, Offered, TeacherSeat
 from teacher_hub.selection import PendingRequest, Selection
-from teacher_hub.views import Phase, RobotView
+from teacher_hub.views import TRUTHS_KEPT_BY_HUB, Phase, RobotView
 
 log = logging.getLogger(__name__)
 
@@ -251,7 +251,7 @@ class HubCore:
                     if rid in self.robots and isinstance(t, dict):
                         self.truth[rid] = t
                         self.truth_at[rid] = env.time
-                        self.robots[rid].remember_truth(env.time, t)
+                        self.robots[rid].remember_truth(env.time, t, TRUTHS_KEPT_BY_HUB)
             elif env is not None:
                 self.rejections.reject(key, f"sender {env.sender!r} may not send ground truth")
             return

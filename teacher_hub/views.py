@@ -11,9 +11,11 @@ from protocol.messages import Request, Status
 
 __all__ = ["AutonomousAction", "PendingJudgment", "Phase", "RobotView"]
 
-# 30 sim seconds of a robot's observations at 10 Hz: an offer reaches an attached teacher
-# that much after its request opened at most (the hub keeps each open request's own)
-TRUTHS_KEPT = 300
+# a robot's truths kept by time. The hub needs the few since a request's observation was
+# taken (it keeps the open request's own); an attached teacher hears of a request only
+# when offered it: up to 30 sim seconds of observations at 10 Hz
+TRUTHS_KEPT_BY_HUB = 20
+TRUTHS_KEPT_BY_TEACHER = 300
 
 
 @dataclass(frozen=True)
@@ -90,12 +92,12 @@ class RobotView:
             return {}
         return dict(zip(self.status.features, self.status.state, strict=True))
 
-    def remember_truth(self, at: float, truth: Mapping[str, Any]) -> None:
-        """Keep the truth of the robot's recent observations by their time; the open
+    def remember_truth(self, at: float, truth: Mapping[str, Any], keep: int) -> None:
+        """Keep the truth of the robot's last ``keep`` observations by their time; the open
         request's own is kept for as long as it is open."""
         self.truths[at] = truth
         self.truths.move_to_end(at)
-        while len(self.truths) > TRUTHS_KEPT:
+        while len(self.truths) > keep:
             self.truths.popitem(last=False)
         if self.request is not None and self.request.opened_at == at:
             self.asked_truth = truth

@@ -92,8 +92,8 @@ def test_the_teacher_judges_the_request_as_asked_with_the_truth_of_its_observati
     spec = TeacherSpec(oracle="lamps:switch_off_lit", model=model)
     teacher = ScriptedTeacher(spec, switch_off_lit, np.random.default_rng(0))
     view = RobotView("L1")
-    view.remember_truth(39.9, {"lit": True})
-    view.remember_truth(40.0, {"lit": False})
+    view.remember_truth(39.9, {"lit": True}, 20)
+    view.remember_truth(40.0, {"lit": False}, 20)
     view.open_request(
         Request(
             9,
@@ -107,7 +107,7 @@ def test_the_teacher_judges_the_request_as_asked_with_the_truth_of_its_observati
             40.0,
         )
     )
-    view.remember_truth(40.1, {"lit": True})  # newer truth: the world moved on
+    view.remember_truth(40.1, {"lit": True}, 20)  # newer truth: the world moved on
     hub = FakeHub(now=45.0, robots={"L1": view})
     hub.truth["L1"], hub.truth_at["L1"] = {"lit": True}, 45.0
     hub.request = PendingRequest("L1", 9, opened_at=40.0, received_at=40.02, confidence=0.6)
@@ -123,8 +123,9 @@ def test_the_truth_of_a_request_that_arrives_before_its_observation_truth_is_kep
     view = RobotView("L1")
     view.open_request(Request(3, True, "no_data", ("b",), (0.5,), ("Wait",), "", 0.0, 12.5))
     assert view.request_as_asked(3) is None  # its truth is still on its way
-    view.remember_truth(12.5, {"lit": True})
-    for k in range(400):  # kept while the request is open, however long the log runs
-        view.remember_truth(12.6 + k / 10, {"lit": False})
+    view.remember_truth(12.5, {"lit": True}, 20)
+    for k in range(40):  # kept while the request is open, however long the log runs
+        view.remember_truth(12.6 + k / 10, {"lit": False}, 20)
     assert view.request_as_asked(3) == ({"b": 0.5}, {"lit": True})
+    assert len(view.truths) == 20 and 12.5 not in view.truths  # the log itself is bounded
     assert view.request_as_asked(4) is None  # not the open request
