@@ -1014,10 +1014,9 @@ class CBALearner(BaseEstimator):
             unlikely = kept[
                 unlikely_labels(self.oof_proba_, y_idx, float(self.min_label_probability), self.cv)
             ]
-            unlikely = unlikely[~confirmed_labels(Xd, np.array(labels, dtype=str), unlikely)]
-            unlikely = unlikely[
-                gainsaid_labels(Xd, np.array(labels, dtype=str), unlikely, self.distance_threshold_)
-            ]
+            named = np.array(labels, dtype=str)
+            unlikely = unlikely[~confirmed_labels(Xd, named, unlikely)]
+            unlikely = unlikely[gainsaid_labels(Xd, named, unlikely, self.distance_threshold_)]
             if len(unlikely):
                 self.doubted_labels_[unlikely] = True
                 others = np.unique(Xd[~self.doubted_labels_], axis=0)
