@@ -165,8 +165,10 @@ class FeatureSpec:
     # feature -> [low, high]: the values a reading or a teammate's value may take; any
     # other is rejected and counted, never stored. Undeclared: |value| <= MAX_FEATURE_VALUE
     ranges: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
-    # features the learner's distance gate matches exactly (counts, flags): a state is
-    # near the data only if a demonstration has the same values of them
+    # state features the learner's distance gate matches exactly (counts, flags): a
+    # state is near the data only if a demonstration has the same values of them. A
+    # feature's name covers each teammate's copy too; ``<f>_sent`` (``f`` in ``e``) and
+    # ``<mate>.<f>`` (``f`` in ``t``) name one state feature alone
     exact: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
@@ -184,9 +186,22 @@ class FeatureSpec:
         stray = [f for f in self.e if f not in self.c]
         _require(not stray, "e", f"{stray} are not communicated features (c)")
         features = set(self.o + self.s + self.c + self.t + self.team)
-        _names(self.exact, "exact")
-        for name in self.exact:
-            _require(name in features, "exact", f"{name!r} is not a feature of this robot")
+        _require(
+            len(set(self.exact)) == len(self.exact),
+            "exact",
+            f"duplicate names in {list(self.exact)}",
+        )
+        sent = {f"{f}_sent" for f in self.e}
+        for i, name in enumerate(self.exact):
+            mate, dot, feature = name.rpartition(".")
+            for part in (mate, feature) if dot else (name,):
+                _valid_id(part, f"exact[{i}]")
+            mate_copy = bool(dot) and feature in self.t
+            _require(
+                name in features or name in sent or mate_copy,
+                "exact",
+                f"{name!r} is not a feature of this robot",
+            )
         for name, bounds in self.ranges.items():
             _require(name in features, f"ranges.{name}", "is not a feature of this robot")
             _require(
@@ -643,6 +658,13 @@ class Scenario:
                         f"robots[{i}].{'features.t' if group == 't' else 'derived'}",
                         f"teammate(s) {silent} neither share, send nor hold in common {f!r}",
                     )
+            names = self.state_names(r.id)
+            stray = [f for f in r.features.exact if "." in f and f not in names]
+            _require(
+                not stray,
+                f"robots[{i}].features.exact",
+                f"{stray} name no teammate's feature (state features: {list(names)})",
+            )
         groups: dict[str, tuple[str, tuple[str, ...]]] = {}
         for i, r in enumerate(self.robots):
             if not r.group:

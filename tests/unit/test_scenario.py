@@ -101,3 +101,35 @@ def test_overrides_apply():
     sc = load_scenario(TASK1, session="x1", speed=5.0)
     assert (sc.session, sc.speed) == ("x1", 5.0)
     assert str(sc.data_path) == "runs/x1"
+
+
+TASK3_COMM = Path("world_sim/tasks/ballsort/scenarios/task3-comm.toml")
+
+
+@pytest.mark.parametrize(
+    ("exact", "named"),
+    [
+        (["Bogus_sent"], "robots[1].features.exact"),
+        (["C.PassCount"], "robots[1].features.exact"),
+        (["B.PassCount"], "robots[1].features.exact"),  # its own, not a teammate's
+        (["A.Bogus"], "robots[1].features.exact"),
+        (["A.has space"], "robots[1].features.exact[0]"),
+        (["PassCount_sent", "PassCount_sent"], "robots[1].features.exact"),
+    ],
+)
+def test_an_exact_feature_names_one_of_the_robots_state_features(exact, named):
+    data = tomllib.loads(TASK3_COMM.read_text())
+    data["robots"][1]["features"]["exact"] = exact
+    with pytest.raises(ConfigError) as err:
+        scenario_from_dict(data)
+    assert str(err.value).startswith(named), str(err.value)
+
+
+def test_an_exact_sent_value_or_teammate_copy_names_that_state_feature_alone():
+    from protocol.session import SessionConfig
+    from robot_agent.node import RobotConfig, exact_features
+
+    sc = load_scenario(TASK3_COMM)
+    names = sc.state_names("B")
+    exact = [names[i] for i in exact_features(RobotConfig(sc, "B", SessionConfig(session="s")))]
+    assert exact == ["PassCount_sent", "A.PassCount"]  # not B's own PassCount
