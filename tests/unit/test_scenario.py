@@ -129,7 +129,9 @@ def test_an_exact_sent_value_or_teammate_copy_names_that_state_feature_alone():
     from protocol.session import SessionConfig
     from robot_agent.node import RobotConfig, exact_features
 
-    sc = load_scenario(TASK3_COMM)
+    data = tomllib.loads(TASK3_COMM.read_text())
+    data["robots"][1]["features"]["exact"] = ["PassCount_sent", "A.PassCount"]
+    sc = scenario_from_dict(data)
     names = sc.state_names("B")
     exact = [names[i] for i in exact_features(RobotConfig(sc, "B", SessionConfig(session="s")))]
     assert exact == ["PassCount_sent", "A.PassCount"]  # not B's own PassCount
