@@ -206,6 +206,7 @@ class CalibratedSVC(_CalibratedRBF):
         for p, (i, j) in enumerate(zip(first, second, strict=True)):
             rows = (y_idx == i) | (y_idx == j)
             self.slope_[p], self.offset_[p] = platt_sigmoid(decision[rows, p], y_idx[rows] == i)
+        self.oof_folds_ = folds
         self.oof_proba_ = np.zeros((n, k))
         for test, present in fold_parts:
             if len(test) == 0:
@@ -580,6 +581,7 @@ def boundary_thresholds(
     ceiling: float = 1.0,
     support: int = 0,
     floor: float = 0.0,
+    ignored: NDArray[np.bool_] | None = None,
 ) -> tuple[dict[tuple[str, str], float], dict[tuple[str, str], int]]:
     """Per-boundary confidence thresholds from out-of-fold probabilities, O(n·k).
 
@@ -593,11 +595,12 @@ def boundary_thresholds(
     classifier that knows an action that well and is still sure of it against the label
     has met a mislabelled point, not a boundary. Returns thresholds and error counts,
     each keyed by every ordered pair of classes (the (predicted, runner-up) pair of a
-    decision looks its threshold up directly).
+    decision looks its threshold up directly). Errors at ``ignored`` points do not count.
     """
     k = len(classes)
     predicted = proba.argmax(axis=1)
-    wrong = np.flatnonzero(predicted != y_idx)
+    missed = predicted != y_idx
+    wrong = np.flatnonzero(missed if ignored is None else missed & ~ignored)
     p, t = predicted[wrong], y_idx[wrong]
     key = np.minimum(p, t) * k + np.maximum(p, t)
     conf = proba[wrong, p]
@@ -624,8 +627,9 @@ def _out_of_fold_proba(
     classes: NDArray[np.str_],
     n_splits: int,
     rng: np.random.RandomState,
-) -> NDArray[np.float64]:
-    """Each point's class probabilities from a clone fitted without its fold.
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Each point's class probabilities from a clone fitted without its fold, and each
+    point's fold.
 
     A fold whose training part holds a single action answers that action with
     confidence 1, as the learner itself does with one action.
@@ -642,7 +646,24 @@ def _out_of_fold_proba(
         model = clone(clf).fit(Xs[train], classes[y_idx[train]])
         cols = np.searchsorted(classes, np.asarray(model.classes_).astype(str))
         proba[np.ix_(test, cols)] = model.predict_proba(Xs[test])
-    return proba
+    return proba, folds
+
+
+def unseen_in_fold(
+    points: NDArray[np.float64], y_idx: NDArray[np.intp], folds: NDArray[np.intp], radius: float
+) -> NDArray[np.bool_]:
+    """Which points have no demonstration of their own action within ``radius`` outside
+    their fold: held out, the fold's classifier had never been shown that action there."""
+    unseen = np.ones(len(points), dtype=bool)
+    for c in np.unique(y_idx):
+        for f in np.unique(folds[y_idx == c]):
+            test = (folds == f) & (y_idx == c)
+            known = (folds != f) & (y_idx == c)
+            if not known.any():
+                continue
+            index = NearestIndex(points[known])
+            unseen[test] = [index.nearest(p) > radius for p in points[test]]
+    return unseen
 
 
 #: The SVM's probabilities (``CBALearner(calibration=...)``, docs/learner.md): pairwise
@@ -701,7 +722,13 @@ class CBALearner(BaseEstimator):
       Gaussian mixture's posteriors saturate), and a threshold of 1.0 can never be
       exceeded, so the robot would ask about that cluster forever. An action with fewer
       examples keeps its errors' full confidence: there an error means "too few
-      examples", and the robot should keep asking.
+      examples", and the robot should keep asking. With ``count_unseen_errors=False``
+      an error at a point with no demonstration of its action within the distance
+      threshold outside its fold does not count (``unseen_in_fold_`` marks them): held
+      out, it was the first of its action there, and its fold's classifier, never shown
+      that, could not but err; the error says nothing of how sure the classifier is
+      when wrong where it has been shown both actions. Near the first example of an
+      action the classifier's own confidence decides, far from it the distance gate.
     - label noise: a demonstration with at least ``cv`` others within the distance
       threshold, ``label_noise_share`` = 0.8 of them or more of one other action, is a
       mislabel (:func:`contradicted_labels`; ``label_noise_`` marks them). It is kept
@@ -761,6 +788,7 @@ class CBALearner(BaseEstimator):
         max_confidence_threshold: float = 0.95,
         label_noise_share: float = 0.8,
         min_label_probability: float | None = None,
+        count_unseen_errors: bool = True,
         cv: int = 5,
         random_state: int | None = None,
         C: float = 1.0,
@@ -780,6 +808,7 @@ class CBALearner(BaseEstimator):
         self.max_confidence_threshold = max_confidence_threshold
         self.label_noise_share = label_noise_share
         self.min_label_probability = min_label_probability
+        self.count_unseen_errors = count_unseen_errors
         self.cv = cv
         self.random_state = random_state
         self.C = C
@@ -866,6 +895,10 @@ class CBALearner(BaseEstimator):
             raise ConfigError(
                 "min_label_probability", f"must be None or in (0, 0.5), got {least!r}"
             )
+        if not isinstance(self.count_unseen_errors, bool):
+            raise ConfigError(
+                "count_unseen_errors", f"must be true or false, got {self.count_unseen_errors!r}"
+            )
         if not (isinstance(self.cv, int) and not isinstance(self.cv, bool) and self.cv >= 2):
             raise ConfigError("cv", f"must be an int >= 2, got {self.cv!r}")
         rs = self.random_state
@@ -946,6 +979,7 @@ class CBALearner(BaseEstimator):
         self.classes_ = classes
         self.classifier_ = None
         self.oof_proba_ = None
+        self.unseen_in_fold_ = None
         self.confidence_thresholds_: dict[tuple[str, str], float] = {}
         self.boundary_errors_: dict[tuple[str, str], int] = {}
         self.label_noise_ = np.zeros(n, dtype=bool)
@@ -1003,7 +1037,7 @@ class CBALearner(BaseEstimator):
                 float(self.label_noise_share),
                 self.cv,
             )
-        classes, y_idx = self._fit_classifier(estimator, Xs, labels)
+        classes, y_idx = self._fit_classifier(estimator, Xs, Xd, labels)
         believing: Policy | None = None
         doubted_points: NDArray[np.float64] | None = None
         trusted_points: NDArray[np.float64] | None = None
@@ -1031,7 +1065,7 @@ class CBALearner(BaseEstimator):
                     believing = self._policy(
                         classes, y_idx, d, tree, labelled, far, None, None, None
                     )
-                classes, y_idx = self._fit_classifier(estimator, Xs, labels)
+                classes, y_idx = self._fit_classifier(estimator, Xs, Xd, labels)
         self.policy_ = self._policy(
             classes, y_idx, d, tree, labelled, far, doubted_points, trusted_points, believing
         )
@@ -1067,6 +1101,7 @@ class CBALearner(BaseEstimator):
                 floor=float(self.min_confidence_threshold),
                 ceiling=float(self.max_confidence_threshold),
                 support=self.cv,
+                ignored=self.unseen_in_fold_,
             )
             proba = _fast_proba(self.classifier_, classes)
             table = tuple(
@@ -1093,7 +1128,11 @@ class CBALearner(BaseEstimator):
         )
 
     def _fit_classifier(
-        self, estimator: Any, Xs: NDArray[np.float64], labels: list[str]
+        self,
+        estimator: Any,
+        Xs: NDArray[np.float64],
+        Xd: NDArray[np.float64],
+        labels: list[str],
     ) -> tuple[NDArray[np.str_], NDArray[np.intp]]:
         """Fit the classifier and its out-of-fold probabilities on the labels neither
         set aside as label noise nor doubted (no classifier with fewer than two actions);
@@ -1104,19 +1143,23 @@ class CBALearner(BaseEstimator):
         self.classes_ = classes
         self.classifier_ = None
         self.oof_proba_ = None
+        self.unseen_in_fold_ = None
         if len(classes) < 2:
             return classes, y_idx
         try:
             self.classifier_ = estimator.fit(Xs, classes[y_idx])
             if type(self.classifier_) is CalibratedSVC:  # its calibration's folds
                 self.oof_proba_ = self.classifier_.oof_proba_
+                folds = self.classifier_.oof_folds_
             else:
                 rng = check_random_state(self.random_state)
-                self.oof_proba_ = _out_of_fold_proba(
+                self.oof_proba_, folds = _out_of_fold_proba(
                     estimator, Xs, y_idx, classes, min(self.cv, len(y_idx)), rng
                 )
         except Exception as exc:  # a user-supplied classifier may fail in any way
             raise LearnerError(f"classifier failed to fit: {exc}") from exc
+        if not self.count_unseen_errors:
+            self.unseen_in_fold_ = unseen_in_fold(Xd[keep], y_idx, folds, self.distance_threshold_)
         return classes, y_idx
 
     def neighbour_labels(self, x: ArrayLike, k: int) -> list[str]:

@@ -566,6 +566,7 @@ def test_get_params_set_params_round_trip() -> None:
         "max_confidence_threshold": 0.9,
         "label_noise_share": 0.9,
         "min_label_probability": 0.1,
+        "count_unseen_errors": False,
         "cv": 3,
         "random_state": 42,
         "C": 10.0,
@@ -1005,3 +1006,31 @@ def test_an_action_with_few_examples_is_never_doubted() -> None:
     learner = CBALearner("svm", min_label_probability=0.1, **DOUBTING).fit(X, y)
     assert not learner.doubted_labels_[-1]
     assert "N" in learner.classes_
+
+
+def test_an_error_at_a_state_its_fold_never_saw_need_not_count() -> None:
+    """Noiseless Task 1: four exact readings, one demonstration each. Held out, each is a
+    state its fold's classifier was never shown and is predicted as another action; as
+    the mean of those errors every boundary's threshold sits near the top, and the robot
+    asks again at states it has been shown. Left out of the thresholds, the robot acts
+    at every shown state."""
+    X = np.array([[0.0, 0.0, 0.0], [220.0, 40.0, 40.0], [40.0, 70.0, 205.0], [215.0, 200.0, 50.0]])
+    y = ["Wait", "SortLeft", "PassRamp", "SortRight"]
+    params = {"classifier": "gmm", "random_state": 0, "feature_widths": (255.0,) * 3}
+    counted = CBALearner(**params).fit(X, y)
+    assert not all(counted.decide(x).autonomous for x in X)
+    ignored = CBALearner(**params, count_unseen_errors=False).fit(X, y)
+    assert ignored.unseen_in_fold_ is not None and ignored.unseen_in_fold_.all()
+    assert not any(ignored.boundary_errors_.values())
+    assert [ignored.decide(x).action for x in X] == y
+    assert all(ignored.decide(x).autonomous for x in X)
+    # a second reading near each: held out, each has its twin in another fold, and its
+    # errors count again
+    twins = np.vstack([X, X + 2.0])
+    near = CBALearner(**params, count_unseen_errors=False).fit(twins, y + y)
+    assert near.unseen_in_fold_ is not None and not near.unseen_in_fold_.any()
+
+
+def test_count_unseen_errors_must_be_a_bool() -> None:
+    with pytest.raises(ConfigError, match=r"^count_unseen_errors"):
+        CBALearner(count_unseen_errors="no").fit(np.zeros((2, 1)), ["a", "b"])
