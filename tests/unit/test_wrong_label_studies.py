@@ -60,3 +60,14 @@ def test_the_flip_study_reports_each_wrong_label(tmp_path):
     for r in rows:
         before, after = r["label"].split(" -> ")
         assert before != after and {before, after} <= set(HEADS)
+
+
+def test_the_unseen_errors_study_tallies_every_replayed_decision(tmp_path):
+    import unseen_errors_study
+
+    _stores(tmp_path, 1, 24)
+    tally = unseen_errors_study.replay(SCENARIO, [tmp_path / SCENARIO], {})
+    assert set(tally) == {True, False}
+    assert all(sum(counts) == 23 for counts in tally.values()), tally  # one per prefix
+    # with its first errors left out the robot acts at more of the states it was shown
+    assert tally[False][0] >= tally[True][0]
