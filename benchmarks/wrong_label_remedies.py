@@ -78,11 +78,11 @@ def local_label_noise(neighbours: int, radius_factor: float) -> Callable[..., np
 
 
 def thresholds_ignoring_lone_errors(
-    proba, y_idx, classes, default, ceiling=1.0, support=0, floor=0.0
+    proba, y_idx, classes, default, ceiling=1.0, support=0, floor=0.0, ignored=None
 ):
     """Per-boundary thresholds, a boundary with a single error taking the default."""
     thresholds, errors = SHIPPED["boundary_thresholds"](
-        proba, y_idx, classes, default, ceiling, support, floor
+        proba, y_idx, classes, default, ceiling, support, floor, ignored
     )
     return {pair: default if errors[pair] == 1 else t for pair, t in thresholds.items()}, errors
 

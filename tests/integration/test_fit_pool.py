@@ -162,7 +162,7 @@ def test_a_session_of_up_has_its_own_pool_that_stops_with_it(
     monkeypatch.delenv(POOL_ENV, raising=False)
     text = (REPO / BALLSORT / "task1.toml").read_text()
     gmm = 'learner = { classifier = "gmm"'
-    pooled = text.replace(f"{gmm} }}", f'{gmm}, fit_in = "pool" }}')
+    pooled = text.replace(gmm, 'learner = { fit_in = "pool", classifier = "gmm"')
     assert pooled.count('fit_in = "pool"') == 2
     scenario = tmp_path / "task1-pool.toml"
     scenario.write_text(pooled)
@@ -189,7 +189,7 @@ def test_a_robot_with_a_bad_learner_parameter_stops_naming_it(
 ) -> None:
     text = (REPO / BALLSORT / "task1.toml").read_text()
     bad = text.replace(
-        'learner = { classifier = "gmm" }', 'learner = { classifier = "gmm", cvv = 3 }', 1
+        'learner = { classifier = "gmm"', 'learner = { cvv = 3, classifier = "gmm"', 1
     )
     scenario = tmp_path / "bad.toml"
     scenario.write_text(bad)

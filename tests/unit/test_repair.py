@@ -108,10 +108,11 @@ def test_a_schema_2_store_is_migrated_in_place(tmp_path):
 
 
 def _taught(tmp_path):
-    """Task 1 in memory, taught by the scripted teacher until A has 6 demonstrations."""
+    """Task 1 in memory, taught by the scripted teacher until A has 3 demonstrations (it
+    learns from one per colour and one for the empty queue)."""
     s = memory_session(tmp_path)
     agent = s.robots["A"].agent
-    assert s.run_until(lambda: agent.n_demos >= 6, 400), s.hub.summary()
+    assert s.run_until(lambda: agent.n_demos >= 3, 400), s.hub.summary()
     return s, agent
 
 

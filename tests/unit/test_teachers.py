@@ -7,6 +7,7 @@ are refused with a reason; a teacher that leaves gives its request back to the q
 from __future__ import annotations
 
 import sqlite3
+from pathlib import Path
 
 import msgspec
 
@@ -207,9 +208,15 @@ def test_flexmlfd_list_counts_an_attached_teacher_as_a_member():
 def test_attached_teachers_correct_wrong_autonomous_actions_once_each(tmp_path):
     """Each attached scripted teacher judges the robots' autonomous actions itself and
     corrects a wrong one it notices while free; the hub takes one correction per
-    decision and refuses the other teacher's with the reason. Task 2 (shared state):
-    its robots take a few wrong actions while they learn."""
-    sc = load_scenario(TASK2_SHARED, data_dir=str(tmp_path))
+    decision and refuses the other teacher's with the reason. Task 2 (shared state)
+    with its distance gate uncapped: its robots then act on flag combinations they were
+    never shown, and take a few wrong actions while they learn."""
+    shipped = Path(TASK2_SHARED).read_text()
+    capped = "max_distance_threshold = 0.3, "
+    assert shipped.count(capped) == 2
+    uncapped = tmp_path / "task2-shared-uncapped.toml"
+    uncapped.write_text(shipped.replace(capped, ""))
+    sc = load_scenario(uncapped, data_dir=str(tmp_path))
     session = memory_session(tmp_path, scenario=sc, teacher="none")
     ann = attach_teacher(session, "ann", seed=1)
     bob = attach_teacher(session, "bob", seed=2)
