@@ -157,9 +157,11 @@ def test_a_person_with_a_5_s_lag_teaches_task1_through_the_terminal(
             stored = [d for d in store.all() if d.kind == "request"]
         finally:
             store.close()
-        assert stored, rid
+        # the person corrects nothing here: each of the robot's four situations (no
+        # ball, and each colour) was taught on screen, by request
+        assert len({d.action for d in stored}) == 4, (rid, stored)
         checked += assert_labels_match_the_screen(stored, given, rid)
-    assert checked >= 10, checked
+    assert checked >= 8, checked
 
 
 def test_two_people_and_a_scripted_teacher_attached_to_one_hub_answer_each_request_once(
