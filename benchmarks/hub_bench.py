@@ -280,6 +280,9 @@ class InstantTeacher:
     def on_autonomous_action(self, *args: Any) -> None:
         pass
 
+    def on_taught_action(self, *args: Any) -> None:
+        pass
+
 
 def run_hub(args: argparse.Namespace) -> None:
     from teacher_hub.node import HubConfig, build_hub

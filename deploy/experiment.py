@@ -196,6 +196,10 @@ def aggregate(name: str, trials: list[dict[str, Any]]) -> dict[str, Any]:
         "wrong_labels_stored": _mean_sd(
             _per_robot(trials, lambda r: r.get("wrong_labels_stored", 0))
         ),
+        # of the stored ones, those the teacher saw the robot act on and relabelled
+        "wrong_labels_repaired": _mean_sd(
+            _per_robot(trials, lambda r: r.get("wrong_labels_repaired", 0))
+        ),
         # requests opened although the robot's 3 nearest stored labels agreed there
         "hovering_requests": _mean_sd(_per_robot(trials, lambda r: r.get("hovering_requests", 0))),
         "hovering_max": max(
@@ -243,7 +247,8 @@ def markdown(rows: list[dict[str, Any]], cfg: ExperimentConfig, command: str) ->
         "",
         "| scenario | completed | requested demos | corrections | learning time (s) |"
         " coordination msgs / eval episode | eval accuracy (%) | wrong labels given |"
-        " wrong labels stored | hovering requests (max) | withdrawn requests (answered late) |",
+        " wrong labels stored (repaired) | hovering requests (max) |"
+        " withdrawn requests (answered late) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -252,6 +257,7 @@ def markdown(rows: list[dict[str, Any]], cfg: ExperimentConfig, command: str) ->
             f" | {_fmt(r['corrections'])} | {_fmt(r['learning_time'], 0)}"
             f" | {_fmt(r['coordination_messages'])} | {_fmt(r['eval_accuracy'], 1, pct=True)}"
             f" | {_fmt(r['wrong_labels'])} | {_fmt(r['wrong_labels_stored'])}"
+            f" ({_fmt(r['wrong_labels_repaired'])})"
             f" | {_fmt(r['hovering_requests'])} ({r['hovering_max']})"
             f" | {_fmt(r['withdrawn_requests'])} ({_fmt(r['late_answers'])}) |"
         )

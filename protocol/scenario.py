@@ -488,7 +488,8 @@ class TeacherSpec:
     ``model`` sets the scripted teacher's defaults: ``fast`` answers in 1-2 s and never
     errs; ``human`` behaves like a person (docs/scenarios.md): it answers after a lognormal
     reaction time (median 4 s, p95 10 s) that grows with the queue, and gives a wrong label
-    with probability ``mistake_rate``. Both read the request's state when they start to
+    with probability ``mistake_rate``, which it relabels if it sees the robot act on it
+    (``repairs``). Both read the request's state when they start to
     look, so the answer labels the state the robot asked about. A field given in the
     scenario overrides the model's.
     """
@@ -507,6 +508,9 @@ class TeacherSpec:
     # stored and not executed), or dropped for the next one (the default)
     answer_withdrawn: bool = False
     corrections: bool = True
+    # a wrong label of its own that the teacher sees the robot act on is relabelled, as a
+    # person who notices a slip fixes it (docs/scenarios.md)
+    repairs: bool = True
     # sim seconds a teacher attached over the network may hold an offered request
     offer_timeout: float = 60.0
 

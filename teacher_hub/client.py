@@ -205,6 +205,9 @@ class OfferDesk:
         answer (a late answer; the hub takes it once)."""
         return self.late.get(robot_id)
 
+    #: edits of stored demonstrations are the hub's (the access control says so)
+    can_repair = False
+
     @property
     def corrections_enabled(self) -> bool:
         return self.phase != Phase.DONE and self.teaching and self.scenario.teacher.corrections

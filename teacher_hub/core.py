@@ -56,6 +56,7 @@ CORRECTED_KEPT = 512  # decisions remembered as corrected, per robot (as many as
 # withdrawn requests the teacher who held them may still answer (a late answer); a robot
 # takes one for its last 8 (robot_agent.requests.LATE_ANSWERABLE)
 LATE_KEPT = 256
+REPAIRS_KEPT = 64  # a teacher's relabels of its own wrong labels awaiting their acks
 
 
 class Teacher(Protocol):
@@ -70,6 +71,9 @@ class Teacher(Protocol):
     ) -> None:
         """An autonomous action was taken (physical: when it ended; communication: when
         it was sent). ``right_action`` is the oracle's answer where the hub has one."""
+
+    def on_taught_action(self, hub: HubCore, robot_id: str, action: str) -> None:
+        """The robot began to execute a demonstrated action (the teacher's answer)."""
 
 
 class AnswerNote(NamedTuple):
@@ -123,6 +127,7 @@ class HubCore:
         self.unacked: dict[str, Demonstration] = {}
         self._answer_notes: dict[str, AnswerNote] = {}  # per demonstration in flight
         self.edits = EditTracker(self.out, self.keys)
+        self._repairs: deque[str] = deque(maxlen=REPAIRS_KEPT)  # relabels of own slips in flight
         # the teachers: the hub's own frontend (LOCAL) and those attached over the network;
         # ``offered`` says which seat holds each robot's request (at most one)
         self.seats: dict[str, TeacherSeat] = {LOCAL: TeacherSeat(LOCAL, scenario.teacher.kind)}
@@ -364,6 +369,8 @@ class HubCore:
         view.remember_decision(status)
         if new_decision and status.mode == "autonomous" and status.action:
             view.note_autonomous(status.decision_id, status.action, self.now)
+        elif new_decision and status.mode == "taught" and self.teacher is not None:
+            self.teacher.on_taught_action(self, view.robot_id, status.action)
         self.evaluation.on_status(view, status, new_decision, self.truth.get(view.robot_id))
         self._record(
             "status",
@@ -408,6 +415,9 @@ class HubCore:
             return
         if ack.applied:
             log.info("robot %s: %s of %s applied", view.robot_id, ack.op, ack.demo_id)
+            if ack.edit_id in self._repairs:
+                self._repairs.remove(ack.edit_id)
+                view.wrong_repaired += 1
         else:
             log.warning(
                 "robot %s refused to %s %s: %s", view.robot_id, ack.op, ack.demo_id, ack.error
@@ -640,16 +650,16 @@ class HubCore:
         seen_at: float = -1.0,
         known_wrong: bool = False,
         seat: str = LOCAL,
-    ) -> bool:
+    ) -> str:
         """Answer an open request about the robot's state at sim time ``seen_at`` (when
-        the teacher looked; -1: now). False (nothing sent) if it is no longer open, or
-        is offered to another teacher than ``seat``. ``known_wrong``: a scripted
-        teacher's deliberate mistake, counted once stored."""
+        the teacher looked; -1: now); returns the demonstration's id, or "" (nothing
+        sent) if it is no longer open, or is offered to another teacher than ``seat``.
+        ``known_wrong``: a scripted teacher's deliberate mistake, counted once stored."""
         req = self.pending.get(robot_id)
         if req is None or req.request_id != request_id:
             return self._answer_late(robot_id, request_id, action, seen_at, known_wrong, seat)
         if self.offered.get(robot_id, seat) != seat:
-            return False
+            return ""
         demo = Demonstration(self._new_demo_id(), "request", action, request_id, 0, seen_at)
         self._note_answer(demo, self.robots[robot_id].request, known_wrong)
         self.waits.append(self.now - req.opened_at)
@@ -657,7 +667,7 @@ class HubCore:
         if seat == LOCAL:
             self.seats[LOCAL].answers += 1
         self._remove_pending(robot_id, answered_by=seat)
-        return True
+        return demo.demo_id
 
     def _answer_late(
         self,
@@ -667,13 +677,13 @@ class HubCore:
         seen_at: float,
         known_wrong: bool,
         seat: str,
-    ) -> bool:
+    ) -> str:
         """Answer a request the robot withdrew while ``seat`` held it (its teacher had
-        begun to judge it): the robot stores the pair and executes nothing. False if
+        begun to judge it): the robot stores the pair and executes nothing. "" if
         ``seat`` did not hold it or it has been answered already."""
         holder, asked = self.late.get((robot_id, request_id), ("", None))
         if holder != seat:
-            return False
+            return ""
         del self.late[(robot_id, request_id)]
         demo = Demonstration(self._new_demo_id(), "request", action, request_id, 0, seen_at)
         self._note_answer(demo, asked, known_wrong, late=True)
@@ -682,7 +692,7 @@ class HubCore:
         self.seats[seat].answers += 1  # not ``answered``: the seat may hold a new offer
         if seat != LOCAL:  # the teacher hears its late answer went through
             self._close_offer(seat, robot_id, request_id, "answered", "late")
-        return True
+        return demo.demo_id
 
     def late_request(self, robot_id: str, seat: str = LOCAL) -> Request | None:
         """The robot's newest withdrawn request that ``seat`` held and may still answer
@@ -721,10 +731,13 @@ class HubCore:
         self.edits.send(robot_id, edit)
         return edit.edit_id
 
-    def relabel(self, robot_id: str, demo_id: str, action: str) -> str:
-        """Ask a robot to give one stored demonstration another action."""
+    def relabel(self, robot_id: str, demo_id: str, action: str, repair: bool = False) -> str:
+        """Ask a robot to give one stored demonstration another action; ``repair``: the
+        teacher's own known-wrong label, counted per robot once applied."""
         edit = new_edit("relabel", demo_id, action, prefix=self._demo_prefix)
         self.edits.send(robot_id, edit)
+        if repair:
+            self._repairs.append(edit.edit_id)
         return edit.edit_id
 
     def _send(self, robot_id: str, demo: Demonstration) -> None:
@@ -737,6 +750,14 @@ class HubCore:
     @property
     def corrections_enabled(self) -> bool:
         return self.evaluation.teaching and self.scenario.teacher.corrections
+
+    @property
+    def teaching(self) -> bool:
+        """Whether the policy may still be changed by a teacher (not evaluating)."""
+        return self.evaluation.teaching
+
+    #: the hub's own teacher may relabel stored demonstrations (an attached one may not)
+    can_repair = True
 
     # -- telemetry and summary --------------------------------------------------------------
     def elapsed(self) -> float:
@@ -811,6 +832,7 @@ class HubCore:
                 "late_answers": v.late_answers,
                 "answered_as_proposed": dict(v.as_proposed),
                 "wrong_labels_stored": v.wrong_stored,
+                "wrong_labels_repaired": v.wrong_repaired,
                 "waiting_time": v.waiting_time,
             }
         waits = np.array(self.waits) if self.waits else np.array([math.nan])
@@ -836,6 +858,8 @@ class HubCore:
                 "unacknowledged": len(self.unacked),
                 "model": self.scenario.teacher.model,
                 "wrong_labels": getattr(self.teacher, "wrong_labels", 0),
+                "repairs": getattr(self.teacher, "repairs", 0),
+                "missed_mistakes": getattr(self.teacher, "missed_mistakes", 0),
             },
             "teachers": self._teacher_figures(elapsed),
             "hub_rejected": self.rejections.count,

@@ -98,3 +98,6 @@ class FunctionTeacher:
         self, hub: HubCore, robot_id: str, decision_id: int, action: str, right_action: str | None
     ) -> None:
         """A function teacher corrects nothing: it is asked about requests only."""
+
+    def on_taught_action(self, hub: HubCore, robot_id: str, action: str) -> None:
+        """Nor does it watch its answers carried out."""

@@ -8,14 +8,17 @@ asked with the ground truth of that observation, as a person reads the request o
 screen; or the one it sees as it answers (``"answer"``). A request the robot withdraws
 while the teacher judges it is dropped, or with ``answer_withdrawn`` still answered (a
 late answer, which the robot stores without executing). With ``mistake_rate`` it names
-a wrong action instead. When no request is pending it watches autonomous actions: a
-wrong one that finishes while it is free is corrected after ``notice_delay`` (plus a
-sampled correction time); mistakes made while it is busy with another robot go
+a wrong action instead, and if it sees the robot begin to carry that one out while it
+is free (``repairs``), it relabels it after ``notice_delay`` (plus a sampled correction
+time), as a person who notices a slip fixes it. When no request is pending it watches
+autonomous actions: a wrong one that finishes while it is free, or busy with that same
+robot, is corrected the same way; mistakes made while it is busy with another robot go
 unnoticed.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import deque
@@ -29,27 +32,43 @@ from teacher_hub.oracles import Oracle, consult
 
 log = logging.getLogger(__name__)
 
+MISTAKES_KEPT = 32  # noticed wrong actions a teacher holds in mind to correct at once
+
 
 @dataclass
 class _Job:
     robot_id: str
-    kind: str  # "request" or "correction"
+    kind: str  # "request", "correction" or "relabel"
     started_at: float
     done_at: float
     request_id: int = 0
     opened_at: float = 0.0  # sim time the robot opened the request
     decision_id: int = 0
     action: str = ""
+    demo_id: str = ""  # a relabel: the teacher's own wrong label
     # what a teacher that reads when it starts to look saw: truth and state, and when
     seen: tuple[dict, dict[str, float], float] | None = None
 
 
 @dataclass(frozen=True)
 class _Mistake:
+    """A wrong action the teacher noticed: an autonomous decision to correct, or (with
+    ``demo_id``) the teacher's own wrong label, to relabel."""
+
     robot_id: str
     decision_id: int
     right_action: str
     noticed_at: float
+    demo_id: str = ""
+
+
+@dataclass(frozen=True)
+class _Slip:
+    """A wrong label the teacher gave, until the robot carries it out (or not)."""
+
+    demo_id: str
+    action: str
+    right_action: str
 
 
 class ScriptedTeacher:
@@ -63,6 +82,8 @@ class ScriptedTeacher:
         self.mistakes: deque[_Mistake] = deque()
         self.missed_mistakes = 0
         self.wrong_labels = 0  # answers that named a wrong action on purpose (mistake_rate)
+        self.repairs = 0  # of those, relabelled once the teacher saw the robot act on one
+        self._slips: dict[str, _Slip] = {}  # per robot: its last wrong label, not yet acted on
 
     @property
     def serving_robot(self) -> str:
@@ -92,7 +113,13 @@ class ScriptedTeacher:
             if accepted is not None:
                 action = self._perhaps_wrong(hub, job.robot_id, accepted)
                 wrong = action not in accepted
-                hub.demonstrate(job.robot_id, job.request_id, action, seen_at, wrong)
+                demo_id = hub.demonstrate(job.robot_id, job.request_id, action, seen_at, wrong)
+                if wrong and demo_id and self.spec.repairs and hub.can_repair:
+                    self._slips[job.robot_id] = _Slip(demo_id, action, accepted[0])
+        elif job.kind == "relabel":
+            if hub.teaching:
+                hub.relabel(job.robot_id, job.demo_id, job.action, repair=True)
+                self.repairs += 1
         elif hub.corrections_enabled:
             hub.correct(job.robot_id, job.decision_id, job.action)
         hub.publish_teacher_status()
@@ -159,17 +186,18 @@ class ScriptedTeacher:
                 )
         elif self.mistakes and self.mistakes[0].noticed_at <= now:
             m = self.mistakes.popleft()
-            if not hub.corrections_enabled:
+            if not hub.teaching:  # evaluated: the policy is left as it is
                 self.mistakes.clear()
                 return
             duration = self.spec.correction_time.sample(self.rng)
             self.job = _Job(
                 m.robot_id,
-                "correction",
+                "relabel" if m.demo_id else "correction",
                 now,
                 now + duration,
                 decision_id=m.decision_id,
                 action=m.right_action,
+                demo_id=m.demo_id,
             )
         else:
             return
@@ -194,9 +222,23 @@ class ScriptedTeacher:
     ) -> None:
         if not hub.corrections_enabled or right_action is None or right_action == action:
             return
-        if self.job is not None:
+        self._notice(hub, _Mistake(robot_id, decision_id, right_action, hub.now))
+
+    def on_taught_action(self, hub: HubCore, robot_id: str, action: str) -> None:
+        """The robot carries out an answer: the teacher's last wrong label to it, if this
+        is that one, is a slip it may notice. An answer the robot did not carry out (its
+        state had moved on) shows nothing, and its slip goes unnoticed."""
+        slip = self._slips.pop(robot_id, None)
+        if slip is None or slip.action != action or not hub.teaching:
+            return
+        self._notice(hub, _Mistake(robot_id, 0, slip.right_action, hub.now, slip.demo_id))
+
+    def _notice(self, hub: HubCore, seen: _Mistake) -> None:
+        """A wrong action just seen: noticed unless the teacher is busy with another robot
+        (watching the robot it serves, it sees that one act)."""
+        busy = self.job is not None and self.job.robot_id != seen.robot_id
+        if busy or len(self.mistakes) >= MISTAKES_KEPT:
             self.missed_mistakes += 1
             return
-        self.mistakes.append(
-            _Mistake(robot_id, decision_id, right_action, hub.now + self.spec.notice_delay)
-        )
+        noticed_at = seen.noticed_at + self.spec.notice_delay
+        self.mistakes.append(dataclasses.replace(seen, noticed_at=noticed_at))

@@ -133,6 +133,9 @@ class HumanTeacher:
         if all(a.decision_id != decision_id for a in recent):
             recent.append(AutonomousAction(decision_id, action, hub.now))
 
+    def on_taught_action(self, hub: HubCore, robot_id: str, action: str) -> None:
+        """The person at the screen sees it; a wrong label is relabelled in the panel."""
+
     def candidates(self, view: RobotView) -> list[AutonomousAction]:
         """The robot's recent autonomous actions, oldest first, its last one at the end."""
         by_id = {a.decision_id: a for a in self.recent.get(view.robot_id, ())}

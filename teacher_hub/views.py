@@ -56,6 +56,7 @@ class RobotView:
     late_answers: int = 0  # acknowledged answers to withdrawn requests (stored, not executed)
     as_proposed: Counter[str] = field(default_factory=Counter)
     wrong_stored: int = 0
+    wrong_repaired: int = 0  # of those, relabelled by the teacher that gave them
     learned_at: float | None = None
     autonomous: Counter[str] = field(default_factory=Counter)  # "<phase>/ok", "<phase>/wrong"
     eval_requests: int = 0

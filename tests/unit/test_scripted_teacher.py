@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -29,6 +30,21 @@ class _View:
         return None  # no truth of the request's own observation: the fallback
 
 
+@dataclass(frozen=True)
+class _Actions:
+    names: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class _Scenario:
+    """Every robot has the same actions."""
+
+    names: tuple[str, ...]
+
+    def robot(self, rid: str) -> SimpleNamespace:
+        return SimpleNamespace(actions=_Actions(self.names))
+
+
 @dataclass
 class FakeHub:
     """The part of HubCore a scripted teacher uses: one robot, one pending request."""
@@ -39,15 +55,33 @@ class FakeHub:
     truth_at: dict[str, float] = field(default_factory=dict)
     robots: dict[str, _View | RobotView] = field(default_factory=dict)
     answers: list[tuple[str, float]] = field(default_factory=list)
-    corrections_enabled: bool = True
+    corrections: list[tuple[str, int, str]] = field(default_factory=list)
+    relabels: list[tuple[str, str, str]] = field(default_factory=list)
+    teaching: bool = True
+    can_repair: bool = True
     queue_length: int = 1
+    scenario: _Scenario = field(default_factory=lambda: _Scenario(("SwitchOff", "Wait")))
+
+    @property
+    def corrections_enabled(self) -> bool:
+        return self.teaching
 
     def select(self) -> PendingRequest | None:
         req, self.request = self.request, None
         return req
 
-    def demonstrate(self, rid, request_id, action, seen_at=-1.0, known_wrong=False) -> None:
+    def demonstrate(self, rid, request_id, action, seen_at=-1.0, known_wrong=False) -> str:
         self.answers.append((action, seen_at))
+        return f"demo-{len(self.answers)}"
+
+    def correct(self, rid: str, decision_id: int, action: str) -> bool:
+        self.corrections.append((rid, decision_id, action))
+        return True
+
+    def relabel(self, rid: str, demo_id: str, action: str, repair: bool = False) -> str:
+        assert repair
+        self.relabels.append((rid, demo_id, action))
+        return f"edit-{len(self.relabels)}"
 
     def add_busy(self, seconds: float) -> None:
         pass
@@ -129,3 +163,82 @@ def test_the_truth_of_a_request_that_arrives_before_its_observation_truth_is_kep
     assert view.request_as_asked(3) == ({"b": 0.5}, {"lit": True})
     assert len(view.truths) == 20 and 12.5 not in view.truths  # the log itself is bounded
     assert view.request_as_asked(4) is None  # not the open request
+
+
+def _slip(spec: TeacherSpec) -> tuple[ScriptedTeacher, FakeHub]:
+    """A teacher that has just answered robot L1's request at a lit lamp with the wrong
+    key (Wait), and is free."""
+    teacher = ScriptedTeacher(spec, switch_off_lit, np.random.default_rng(0))
+    hub = FakeHub(now=10.0)
+    hub.truth["L1"], hub.truth_at["L1"] = {"lit": True}, 10.0
+    hub.robots["L1"] = _View({"brightness": 0.9})
+    hub.request = PendingRequest("L1", 4, opened_at=10.0, received_at=10.0, confidence=0.0)
+    teacher.tick(hub)
+    hub.now = teacher.job.done_at
+    teacher.tick(hub)
+    assert hub.answers == [("Wait", 10.0)] and teacher.wrong_labels == 1
+    return teacher, hub
+
+
+def _until_idle(teacher: ScriptedTeacher, hub: FakeHub) -> None:
+    for _ in range(100):
+        hub.now += 0.5
+        teacher.tick(hub)
+
+
+def test_a_wrong_label_the_robot_carries_out_is_relabelled_once_noticed() -> None:
+    """A person who presses the wrong key and then sees the robot act on it fixes that
+    label (a relabel, not a second demonstration), after noticing it and a correction's
+    time."""
+    spec = TeacherSpec(oracle="lamps:switch_off_lit", model="human", mistake_rate=1.0)
+    teacher, hub = _slip(spec)
+    teacher.on_taught_action(hub, "L1", "Wait")
+    hub.now += spec.notice_delay - 0.1
+    teacher.tick(hub)
+    assert teacher.job is None  # not noticed yet
+    _until_idle(teacher, hub)
+    assert hub.relabels == [("L1", "demo-1", "SwitchOff")]
+    assert teacher.repairs == 1 and hub.corrections == []
+
+
+@pytest.mark.parametrize(
+    "what", ["not carried out", "busy with another robot", "repairs off", "evaluating"]
+)
+def test_a_wrong_label_goes_unrepaired_when_nobody_sees_it_carried_out(what: str) -> None:
+    spec = TeacherSpec(
+        oracle="lamps:switch_off_lit",
+        model="human",
+        mistake_rate=1.0,
+        repairs=what != "repairs off",
+    )
+    teacher, hub = _slip(spec)
+    if what == "not carried out":  # the robot's state had moved: it decided afresh
+        teacher.on_taught_action(hub, "L1", "SwitchOff")
+    if what == "busy with another robot":
+        hub.robots["L2"] = _View({"brightness": 0.1})
+        hub.truth["L2"], hub.truth_at["L2"] = {"lit": False}, hub.now
+        hub.request = PendingRequest("L2", 1, hub.now, hub.now, confidence=0.0)
+        teacher.tick(hub)
+        assert teacher.serving_robot == "L2"
+    if what == "evaluating":
+        hub.teaching = False
+    teacher.on_taught_action(hub, "L1", "Wait")
+    _until_idle(teacher, hub)
+    assert hub.relabels == [] and teacher.repairs == 0
+
+
+def test_a_teacher_correcting_a_robot_sees_it_err_again_but_not_another() -> None:
+    """While it corrects L1 it watches L1: L1's next wrong action is corrected too, and
+    L2's, made meanwhile, goes unnoticed."""
+    spec = TeacherSpec(oracle="lamps:switch_off_lit", model="human")
+    teacher = ScriptedTeacher(spec, switch_off_lit, np.random.default_rng(0))
+    hub = FakeHub(now=20.0)
+    teacher.on_autonomous_action(hub, "L1", 7, "Wait", "SwitchOff")
+    hub.now += spec.notice_delay
+    teacher.tick(hub)
+    assert teacher.serving_robot == "L1"
+    teacher.on_autonomous_action(hub, "L1", 8, "Wait", "SwitchOff")
+    teacher.on_autonomous_action(hub, "L2", 3, "Wait", "SwitchOff")
+    _until_idle(teacher, hub)
+    assert hub.corrections == [("L1", 7, "SwitchOff"), ("L1", 8, "SwitchOff")]
+    assert teacher.missed_mistakes == 1
