@@ -12,8 +12,8 @@ a wrong action instead, and if it sees the robot begin to carry that one out whi
 is free (``repairs``), it relabels it after ``notice_delay`` (plus a sampled correction
 time), as a person who notices a slip fixes it. When no request is pending it watches
 autonomous actions: a wrong one that finishes while it is free, or busy with that same
-robot, is corrected the same way; mistakes made while it is busy with another robot go
-unnoticed.
+robot, is corrected the same way (a robot's newest wrong decision, once per robot in
+the queue); mistakes made while it is busy with another robot go unnoticed.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from teacher_hub.oracles import Oracle, consult
 
 log = logging.getLogger(__name__)
 
-MISTAKES_KEPT = 32  # noticed wrong actions a teacher holds in mind to correct at once
+MISTAKES_KEPT = 32  # robots noticed erring, and slips, a teacher holds in mind at once
 
 
 @dataclass
@@ -235,10 +235,18 @@ class ScriptedTeacher:
 
     def _notice(self, hub: HubCore, seen: _Mistake) -> None:
         """A wrong action just seen: noticed unless the teacher is busy with another robot
-        (watching the robot it serves, it sees that one act)."""
-        busy = self.job is not None and self.job.robot_id != seen.robot_id
-        if busy or len(self.mistakes) >= MISTAKES_KEPT:
+        (watching the robot it serves, it sees that one act). A robot already noticed
+        erring is one thing to fix: its newest wrong decision is the one corrected, as
+        soon as the first would have been (a robot waiting wrongly errs every step)."""
+        if self.job is not None and self.job.robot_id != seen.robot_id:
             self.missed_mistakes += 1
             return
-        noticed_at = seen.noticed_at + self.spec.notice_delay
-        self.mistakes.append(dataclasses.replace(seen, noticed_at=noticed_at))
+        noticed = dataclasses.replace(seen, noticed_at=seen.noticed_at + self.spec.notice_delay)
+        for k, m in enumerate(self.mistakes):
+            if m.robot_id == seen.robot_id and not m.demo_id and not seen.demo_id:
+                self.mistakes[k] = dataclasses.replace(noticed, noticed_at=m.noticed_at)
+                return
+        if len(self.mistakes) >= MISTAKES_KEPT:
+            self.missed_mistakes += 1
+            return
+        self.mistakes.append(noticed)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sqlite3
 import subprocess
 import sys
 import tomllib
@@ -185,3 +186,36 @@ def test_a_ring_of_three_stations_with_four_colours_learns(tmp_path, session_nam
     summary = json.loads((data / "summary.json").read_text())
     assert set(summary["robots"]) == {"A", "B", "C"}
     assert_learned(summary)
+
+
+@pytest.mark.slow
+def test_wrong_labels_the_teacher_sees_carried_out_are_relabelled(
+    tmp_path, session_name, processes
+):
+    """Task 1 with a teacher that presses a wrong key on every other answer: each wrong
+    label the robot carries out while the teacher watches comes back as a relabel edit in
+    the robot's SQLite store, the same number the summary counts, and both robots learn."""
+    data = tmp_path / "run"
+    up = processes.up(
+        "up",
+        TASK1,
+        session=session_name,
+        data_dir=data,
+        port=free_port(),
+        extra=("--mistake-rate", "0.5"),
+    )
+    assert exit_code(up, 420) == 0, processes.log("up")
+    summary = json.loads((data / "summary.json").read_text())
+    assert_learned(summary)
+    assert summary["teacher"]["wrong_labels"] >= 2
+    repaired = 0
+    for rid, r in summary["robots"].items():
+        with sqlite3.connect(data / f"robot-{rid}.sqlite") as db:
+            edits = db.execute(
+                "SELECT e.old_action, e.new_action, d.kind FROM edits e"
+                " JOIN demos d ON d.demo_id = e.demo_id WHERE e.op = 'relabel'"
+            ).fetchall()
+        assert len(edits) == r["wrong_labels_repaired"] <= r["wrong_labels_stored"]
+        assert all(old != new and kind == "request" for old, new, kind in edits), edits
+        repaired += len(edits)
+    assert repaired == summary["teacher"]["repairs"] >= 1

@@ -242,3 +242,20 @@ def test_a_teacher_correcting_a_robot_sees_it_err_again_but_not_another() -> Non
     _until_idle(teacher, hub)
     assert hub.corrections == [("L1", 7, "SwitchOff"), ("L1", 8, "SwitchOff")]
     assert teacher.missed_mistakes == 1
+
+
+def test_a_robot_that_keeps_erring_is_corrected_at_its_newest_decision_once() -> None:
+    """L1 waits wrongly three times before the teacher gets to it: one correction, of the
+    newest of them, due when the first was noticed; L2's mistake is its own."""
+    spec = TeacherSpec(oracle="lamps:switch_off_lit", model="human")
+    teacher = ScriptedTeacher(spec, switch_off_lit, np.random.default_rng(0))
+    hub = FakeHub(now=20.0)
+    for decision_id in (7, 8, 9):
+        teacher.on_autonomous_action(hub, "L1", decision_id, "Wait", "SwitchOff")
+        hub.now += 0.5
+    teacher.on_autonomous_action(hub, "L2", 3, "Wait", "SwitchOff")
+    assert [m.decision_id for m in teacher.mistakes] == [9, 3]
+    assert teacher.mistakes[0].noticed_at == 20.0 + spec.notice_delay
+    _until_idle(teacher, hub)
+    assert hub.corrections == [("L1", 9, "SwitchOff"), ("L2", 3, "SwitchOff")]
+    assert teacher.missed_mistakes == 0
