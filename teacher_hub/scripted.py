@@ -10,7 +10,9 @@ while the teacher judges it is dropped, or with ``answer_withdrawn`` still answe
 late answer, which the robot stores without executing). With ``mistake_rate`` it names
 a wrong action instead, and if it sees the robot begin to carry that one out while it
 is free (``repairs``), it relabels it after ``notice_delay`` (plus a sampled correction
-time), as a person who notices a slip fixes it. When no request is pending it watches
+time), as a person who notices a slip fixes it; a slip it did not see carried out is
+recalled when it sees the robot make that same wrong move where that same right one is
+due. When no request is pending it watches
 autonomous actions: a wrong one that finishes while it is free, or busy with that same
 robot, is corrected the same way (a robot's newest wrong decision, once per robot in
 the queue); mistakes made while it is busy with another robot go unnoticed.
@@ -33,6 +35,7 @@ from teacher_hub.oracles import Oracle, consult
 log = logging.getLogger(__name__)
 
 MISTAKES_KEPT = 32  # robots noticed erring, and slips, a teacher holds in mind at once
+SLIPS_KEPT = 8  # per robot: the teacher's own wrong labels it still remembers
 
 
 @dataclass
@@ -64,7 +67,7 @@ class _Mistake:
 
 @dataclass(frozen=True)
 class _Slip:
-    """A wrong label the teacher gave, until the robot carries it out (or not)."""
+    """A wrong label the teacher gave and has not relabelled."""
 
     demo_id: str
     action: str
@@ -83,7 +86,8 @@ class ScriptedTeacher:
         self.missed_mistakes = 0
         self.wrong_labels = 0  # answers that named a wrong action on purpose (mistake_rate)
         self.repairs = 0  # of those, relabelled once the teacher saw the robot act on one
-        self._slips: dict[str, _Slip] = {}  # per robot: its last wrong label, not yet acted on
+        self._last_slip: dict[str, _Slip] = {}  # per robot: its last answer, if wrong
+        self._slips: dict[str, deque[_Slip]] = {}  # per robot: wrong labels remembered
 
     @property
     def serving_robot(self) -> str:
@@ -115,7 +119,7 @@ class ScriptedTeacher:
                 wrong = action not in accepted
                 demo_id = hub.demonstrate(job.robot_id, job.request_id, action, seen_at, wrong)
                 if wrong and demo_id and self.spec.repairs and hub.can_repair:
-                    self._slips[job.robot_id] = _Slip(demo_id, action, accepted[0])
+                    self._last_slip[job.robot_id] = _Slip(demo_id, action, accepted[0])
         elif job.kind == "relabel":
             if hub.teaching:
                 hub.relabel(job.robot_id, job.demo_id, job.action, repair=True)
@@ -222,31 +226,50 @@ class ScriptedTeacher:
     ) -> None:
         if not hub.corrections_enabled or right_action is None or right_action == action:
             return
-        self._notice(hub, _Mistake(robot_id, decision_id, right_action, hub.now))
+        if self._notice(hub, _Mistake(robot_id, decision_id, right_action, hub.now)):
+            self._recall_slip(hub, robot_id, action, right_action)
 
     def on_taught_action(self, hub: HubCore, robot_id: str, action: str) -> None:
         """The robot carries out an answer: the teacher's last wrong label to it, if this
-        is that one, is a slip it may notice. An answer the robot did not carry out (its
-        state had moved on) shows nothing, and its slip goes unnoticed."""
-        slip = self._slips.pop(robot_id, None)
-        if slip is None or slip.action != action or not hub.teaching:
+        is that one, is a slip it may notice. A slip not seen now (the robot did not carry
+        it out, its state having moved on, or the teacher was busy with another robot) is
+        remembered, to be recalled by the wrong move it teaches (on_autonomous_action)."""
+        slip = self._last_slip.pop(robot_id, None)
+        if slip is None or not hub.teaching:
             return
-        self._notice(hub, _Mistake(robot_id, 0, slip.right_action, hub.now, slip.demo_id))
+        seen = slip.action == action
+        if not (
+            seen
+            and self._notice(hub, _Mistake(robot_id, 0, slip.right_action, hub.now, slip.demo_id))
+        ):
+            self._slips.setdefault(robot_id, deque(maxlen=SLIPS_KEPT)).append(slip)
 
-    def _notice(self, hub: HubCore, seen: _Mistake) -> None:
+    def _recall_slip(self, hub: HubCore, robot_id: str, action: str, right_action: str) -> None:
+        """The robot just made, where ``right_action`` was due, the move one of the
+        teacher's own remembered wrong labels taught it: the teacher relabels that one too,
+        as a person who keeps correcting the same move looks for the label behind it."""
+        slips = self._slips.get(robot_id, ())
+        for slip in slips:
+            if (slip.action, slip.right_action) == (action, right_action):
+                slips.remove(slip)
+                self._notice(hub, _Mistake(robot_id, 0, right_action, hub.now, slip.demo_id))
+                return
+
+    def _notice(self, hub: HubCore, seen: _Mistake) -> bool:
         """A wrong action just seen: noticed unless the teacher is busy with another robot
         (watching the robot it serves, it sees that one act). A robot already noticed
         erring is one thing to fix: its newest wrong decision is the one corrected, as
         soon as the first would have been (a robot waiting wrongly errs every step)."""
         if self.job is not None and self.job.robot_id != seen.robot_id:
             self.missed_mistakes += 1
-            return
+            return False
         noticed = dataclasses.replace(seen, noticed_at=seen.noticed_at + self.spec.notice_delay)
         for k, m in enumerate(self.mistakes):
             if m.robot_id == seen.robot_id and not m.demo_id and not seen.demo_id:
                 self.mistakes[k] = dataclasses.replace(noticed, noticed_at=m.noticed_at)
-                return
+                return True
         if len(self.mistakes) >= MISTAKES_KEPT:
             self.missed_mistakes += 1
-            return
+            return False
         self.mistakes.append(noticed)
+        return True

@@ -259,3 +259,33 @@ def test_a_robot_that_keeps_erring_is_corrected_at_its_newest_decision_once() ->
     _until_idle(teacher, hub)
     assert hub.corrections == [("L1", 9, "SwitchOff"), ("L2", 3, "SwitchOff")]
     assert teacher.missed_mistakes == 0
+
+
+@pytest.mark.parametrize("first", ["not carried out", "busy with another robot"])
+def test_a_slip_not_seen_is_relabelled_when_the_robot_repeats_it(first: str) -> None:
+    """A wrong label the teacher did not see carried out is remembered: when it later sees
+    L1 make that same wrong move where the same right one is due, it corrects the move and
+    relabels the slip; another wrong move of L1 recalls nothing."""
+    spec = TeacherSpec(oracle="lamps:switch_off_lit", model="human", mistake_rate=1.0)
+    teacher, hub = _slip(spec)
+    if first == "busy with another robot":
+        hub.robots["L2"] = _View({"brightness": 0.1})
+        hub.truth["L2"], hub.truth_at["L2"] = {"lit": False}, hub.now
+        hub.request = PendingRequest("L2", 1, hub.now, hub.now, confidence=0.0)
+        teacher.tick(hub)
+        assert teacher.serving_robot == "L2"
+        teacher.on_taught_action(hub, "L1", "Wait")
+    else:
+        teacher.on_taught_action(hub, "L1", "SwitchOff")
+    _until_idle(teacher, hub)
+    assert hub.relabels == []
+    teacher.on_autonomous_action(hub, "L1", 7, "SwitchOff", "Wait")  # another wrong move
+    _until_idle(teacher, hub)
+    assert hub.relabels == [] and hub.corrections == [("L1", 7, "Wait")]
+    teacher.on_autonomous_action(hub, "L1", 8, "Wait", "SwitchOff")
+    _until_idle(teacher, hub)
+    assert hub.corrections[-1] == ("L1", 8, "SwitchOff")
+    assert hub.relabels == [("L1", "demo-1", "SwitchOff")] and teacher.repairs == 1
+    teacher.on_autonomous_action(hub, "L1", 9, "Wait", "SwitchOff")
+    _until_idle(teacher, hub)
+    assert len(hub.relabels) == 1  # relabelled once
