@@ -180,6 +180,15 @@ def _slip(spec: TeacherSpec) -> tuple[ScriptedTeacher, FakeHub]:
     return teacher, hub
 
 
+def _serve_another_robot(teacher: ScriptedTeacher, hub: FakeHub) -> None:
+    """The teacher takes up a request of robot L2, and is busy with it."""
+    hub.robots["L2"] = _View({"brightness": 0.1})
+    hub.truth["L2"], hub.truth_at["L2"] = {"lit": False}, hub.now
+    hub.request = PendingRequest("L2", 1, hub.now, hub.now, confidence=0.0)
+    teacher.tick(hub)
+    assert teacher.serving_robot == "L2"
+
+
 def _until_idle(teacher: ScriptedTeacher, hub: FakeHub) -> None:
     for _ in range(100):
         hub.now += 0.5
@@ -215,11 +224,7 @@ def test_a_wrong_label_goes_unrepaired_when_nobody_sees_it_carried_out(what: str
     if what == "not carried out":  # the robot's state had moved: it decided afresh
         teacher.on_taught_action(hub, "L1", "SwitchOff")
     if what == "busy with another robot":
-        hub.robots["L2"] = _View({"brightness": 0.1})
-        hub.truth["L2"], hub.truth_at["L2"] = {"lit": False}, hub.now
-        hub.request = PendingRequest("L2", 1, hub.now, hub.now, confidence=0.0)
-        teacher.tick(hub)
-        assert teacher.serving_robot == "L2"
+        _serve_another_robot(teacher, hub)
     if what == "evaluating":
         hub.teaching = False
     teacher.on_taught_action(hub, "L1", "Wait")
@@ -269,11 +274,7 @@ def test_a_slip_not_seen_is_relabelled_when_the_robot_repeats_it(first: str) -> 
     spec = TeacherSpec(oracle="lamps:switch_off_lit", model="human", mistake_rate=1.0)
     teacher, hub = _slip(spec)
     if first == "busy with another robot":
-        hub.robots["L2"] = _View({"brightness": 0.1})
-        hub.truth["L2"], hub.truth_at["L2"] = {"lit": False}, hub.now
-        hub.request = PendingRequest("L2", 1, hub.now, hub.now, confidence=0.0)
-        teacher.tick(hub)
-        assert teacher.serving_robot == "L2"
+        _serve_another_robot(teacher, hub)
         teacher.on_taught_action(hub, "L1", "Wait")
     else:
         teacher.on_taught_action(hub, "L1", "SwitchOff")
