@@ -116,21 +116,35 @@ def test_hostile_messages_are_counted_and_the_session_still_learns(
     assert wait_until(lambda: "running at speed" in _read(data / "logs/world.log"), 90), (
         processes.log("up")
     )
-    hub = child(up, "hub")
-    assert hub is not None
+    hub, world = child(up, "hub"), child(up, "world")
+    assert hub is not None and world is not None
     rss_before = hub.memory_info().rss / 2**20
     net = SessionConfig(session=session_name, connect=(f"tcp/127.0.0.1:{port}",), multicast=False)
+    # The world is paused from the first hostile message until the hub and the robots
+    # have counted the last: otherwise the session could end with the flood's tail still
+    # in flight, and a finished hub counts nothing more (a CI run's hub saw 6496 of 6500).
+    # A process logs its 1st-10th and every 100th rejection; the pause (about 2 s) is
+    # well within zenoh's 10 s lease.
+    logs = {c: data / f"logs/{c}.log" for c in ("hub", "robot-A", "robot-B")}
+    assert all(expected[c] % 100 == 0 for c in logs), expected
     with ZenohTransport(net) as probe:
         pubs: dict[str, zenoh.Publisher] = {}
-        for case, key, sender, msg, _counter, t in plan:
-            pub = pubs.get(key)
-            if pub is None:
-                pub = pubs[key] = probe.session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.BLOCK
-                )
-                assert wait_until(lambda p=pub: p.matching_status.matching, 30), (case, key)
-            pub.put(encode(msg, sender, 1, t))
-        assert up.poll() is None, "the session ended before every message was sent"
+        world.suspend()
+        try:
+            for case, key, sender, msg, _counter, t in plan:
+                pub = pubs.get(key)
+                if pub is None:
+                    pub = pubs[key] = probe.session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.BLOCK
+                    )
+                    assert wait_until(lambda p=pub: p.matching_status.matching, 30), (case, key)
+                pub.put(encode(msg, sender, 1, t))
+            for c, log_file in logs.items():
+                last = f"rejected message #{expected[c]} "
+                assert wait_until(lambda f=log_file, s=last: s in _read(f), 60), (c, last)
+        finally:
+            world.resume()
+        assert up.poll() is None, "the session ended before every message was counted"
         rss_after = hub.memory_info().rss / 2**20
         assert exit_code(up, 520) == 0, processes.log("up")
         for pub in pubs.values():
