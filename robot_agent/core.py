@@ -60,6 +60,7 @@ HEARTBEAT = 1.0  # sim seconds between status messages when nothing changes
 MAX_COMM_CHAIN = 3  # communication actions in a row before the robot waits for a new reading
 RECENT_STATES = 1024  # states kept by time (100 s at 10 Hz): a late answer finds its state
 POLICY_WAIT = 2.0  # wall seconds a decision may wait for the policy that includes a new demo
+WORLD_LOST = "world was unreachable while the action ran; abandoned"
 RUN_ID_STRIDE = 10**9  # decision and request ids of the store's run r start at (r-1)*stride+1
 
 
@@ -471,8 +472,9 @@ class RobotAgent:
             log.warning("robot %s: world refused %s: %s", self.rid, done.action, done.error)
         self._action_ended(time)
 
-    def _action_ended(self, time: float) -> None:
-        """The action in flight is over (done, refused or abandoned): decide again."""
+    def _action_ended(self, time: float, *, state_is_current: bool = True) -> None:
+        """The action in flight is over (done, refused or abandoned): decide again, at
+        once if the newest observation is current and was taken after the action."""
         assert self.acting is not None
         decided_on = self.acting.obs_seq
         self.acting = None
@@ -481,22 +483,43 @@ class RobotAgent:
         # The world's observation at the action's end may arrive before its act/done
         # (two publishers, no order between them): decide on it now, not one period late.
         # Never on the observation the action was chosen on (a refusal at once would loop).
-        fresh = self.state_seq > decided_on and self.state_time >= time
+        fresh = state_is_current and self.state_seq > decided_on and self.state_time >= time
         if self.state is not None and fresh and self._policy_ready():
             self._decide()
             self._maybe_heartbeat()
 
     def abandon_action(self, reason: str) -> bool:
-        """End the action in flight as not done (its completion will never come: the
-        world was unreachable, or ``action_timeout`` passed); False if none."""
+        """End the action in flight as not done after ``action_timeout`` (its completion
+        will never come) and decide on the current observation; False if none."""
+        return self._abandon(reason, state_is_current=True)
+
+    def _abandon(self, reason: str, *, state_is_current: bool) -> bool:
         cmd = self.acting
         if cmd is None:
             return False
         log.warning(
             "robot %s abandoned %s (decision %d): %s", self.rid, cmd.action, cmd.decision_id, reason
         )
-        self._action_ended(self.now)
+        self._action_ended(self.now, state_is_current=state_is_current)
         return True
+
+    def on_world_back(self) -> None:
+        """The world is reachable again after an absence; what referred to it is over.
+
+        The action in flight is abandoned (its command or completion was lost) and the
+        open request withdrawn (a restarted world starts a new episode: an answer chosen
+        on the old world's truth must not be stored with the new one's state). The
+        newest observation is the old world's, so the robot decides on the next one.
+        """
+        if self._abandon(WORLD_LOST, state_is_current=False):
+            log.warning("robot %s abandoned its action in flight", self.rid)
+        if self.request is not None:
+            request_id = self.request.request_id
+            self._close_request("withdrawn")
+            self.publish_status()
+            log.warning(
+                "robot %s withdrew request %d; it asks again if unsure", self.rid, request_id
+            )
 
     def _on_new_episode(self, episode: int) -> None:
         self.progress.end_episode(self.episode, request_open=self.request is not None)

@@ -115,19 +115,7 @@ def make_learner_factory(cfg: RobotConfig) -> LearnerFactory:
     return LearnerFactory(tuple(params.items()))
 
 
-WORLD_LOST = "world was unreachable while the action ran; abandoned"
 WORKER_START_TIMEOUT = 120.0  # wall seconds for the fit worker to import (a crowded start)
-
-
-def on_world_back(agent: RobotAgent) -> None:
-    """The world is reachable again after an absence: end what referred to it."""
-    if agent.abandon_action(WORLD_LOST):
-        log.warning("robot %s abandoned its action in flight", agent.rid)
-    if agent.request is not None:
-        request_id = agent.request.request_id
-        agent.withdraw_request()
-        agent.publish_status()
-        log.warning("robot %s withdrew request %d; it asks again if unsure", agent.rid, request_id)
 
 
 class WorldPresence:
@@ -199,7 +187,7 @@ def run(cfg: RobotConfig, stop: threading.Event | None = None) -> None:
             while not stop.is_set():
                 if world.came_back():
                     log.warning("the world is back")
-                    on_world_back(agent)
+                    agent.on_world_back()
                 item = inbox.get(timeout=0.1)
                 if item is not None:
                     agent.handle(*item)
