@@ -683,7 +683,8 @@ def main() -> None:
         default=None,
         metavar="N:MS,...",
         help="paced cases: N robots pausing MS ms between a demonstration and their next"
-        " request (default 50:100, ten requests a second per robot)",
+        " request (default 1:20, one robot asking about 50 times a second, and 50:100, ten"
+        " requests a second per robot)",
     )
     parser.add_argument("--think-ms", type=float, default=0.0, help=argparse.SUPPRESS)
     parser.add_argument("--loaders", type=int, default=2, help="robot simulator processes")
@@ -704,8 +705,9 @@ def main() -> None:
     parser.add_argument("--index", type=int, default=0)
     args = parser.parse_args()
     if args.role == "main":
-        saturating = args.robots or ("10" if args.quick else "10,25,50")
-        paced = args.paced if args.paced is not None else ("10:20" if args.quick else "50:100")
+        default_saturating = "10" if args.quick else "10,25,50"
+        saturating = args.robots if args.robots is not None else default_saturating
+        paced = args.paced if args.paced is not None else ("10:20" if args.quick else "1:20,50:100")
         plan = [(int(x), 0.0) for x in saturating.split(",") if x]
         for item in filter(None, paced.split(",")):
             n, ms = item.split(":")
@@ -780,6 +782,7 @@ def main() -> None:
                     fmt(c["hub_queue_latency"]["p99_us"]),
                     fmt_ratio(r["hub_latency_ratio_p99"]) if r else "",
                     fmt(c["robot_round_trip"]["p50_us"]),
+                    fmt_ratio(r["round_trip_ratio_p50"]) if r else "",
                     fmt(c["robot_round_trip"]["p99_us"]),
                     fmt_ratio(r["round_trip_ratio_p99"]) if r else "",
                     f"{c['hub_cpu_share']:.0%}",
@@ -797,7 +800,7 @@ def main() -> None:
     columns = (
         *("robots", "pause ms", "server", "requests/s", "ratio", "queue p50 µs"),
         *("queue p99 µs", "p99 ratio"),
-        *("round trip p50 µs", "round trip p99 µs", "p99 ratio", "hub CPU"),
+        *("round trip p50 µs", "p50 ratio", "round trip p99 µs", "p99 ratio", "hub CPU"),
         *("hub CPU µs/request", "ratio", "served per robot"),
     )
     con.print(table(title, columns, rows))
