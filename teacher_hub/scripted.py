@@ -12,10 +12,10 @@ a wrong action instead, and if it sees the robot begin to carry that one out whi
 is free (``repairs``), it relabels it after ``notice_delay`` (plus a sampled correction
 time), as a person who notices a slip fixes it; a slip it did not see carried out is
 recalled when it sees the robot make that same wrong move where that same right one is
-due. When no request is pending it watches
-autonomous actions: a wrong one that finishes while it is free, or busy with that same
-robot, is corrected the same way (a robot's newest wrong decision, once per robot in
-the queue); mistakes made while it is busy with another robot go unnoticed.
+due. When no request is pending it watches autonomous actions: a wrong one that
+finishes while it is free, or busy with that same robot, is corrected the same way (a
+robot's newest wrong decision, once per robot in the queue); mistakes made while it is
+busy with another robot go unnoticed.
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ class ScriptedTeacher:
         self.missed_mistakes = 0
         self.wrong_labels = 0  # answers that named a wrong action on purpose (mistake_rate)
         self.repairs = 0  # of those, relabelled once the teacher saw the robot act on one
-        self._last_slip: dict[str, _Slip] = {}  # per robot: its last answer, if wrong
+        self._last_slip: dict[str, _Slip] = {}  # per robot: its newest unacted wrong label
         self._slips: dict[str, deque[_Slip]] = {}  # per robot: wrong labels remembered
 
     @property
@@ -119,7 +119,7 @@ class ScriptedTeacher:
                 wrong = action not in accepted
                 demo_id = hub.demonstrate(job.robot_id, job.request_id, action, seen_at, wrong)
                 if wrong and demo_id and self.spec.repairs and hub.can_repair:
-                    self._last_slip[job.robot_id] = _Slip(demo_id, action, accepted[0])
+                    self._remember_slip(job.robot_id, _Slip(demo_id, action, accepted[0]))
         elif job.kind == "relabel":
             if hub.teaching:
                 hub.relabel(job.robot_id, job.demo_id, job.action, repair=True)
@@ -243,6 +243,14 @@ class ScriptedTeacher:
             and self._notice(hub, _Mistake(robot_id, 0, slip.right_action, hub.now, slip.demo_id))
         ):
             self._slips.setdefault(robot_id, deque(maxlen=SLIPS_KEPT)).append(slip)
+
+    def _remember_slip(self, robot_id: str, slip: _Slip) -> None:
+        """A wrong label just given, to be noticed if the robot carries it out. One given
+        before it that the robot never carried out is remembered for recall, not lost."""
+        unseen = self._last_slip.get(robot_id)
+        if unseen is not None:
+            self._slips.setdefault(robot_id, deque(maxlen=SLIPS_KEPT)).append(unseen)
+        self._last_slip[robot_id] = slip
 
     def _recall_slip(self, hub: HubCore, robot_id: str, action: str, right_action: str) -> None:
         """The robot just made, where ``right_action`` was due, the move one of the

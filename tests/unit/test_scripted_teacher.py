@@ -290,3 +290,19 @@ def test_a_slip_not_seen_is_relabelled_when_the_robot_repeats_it(first: str) -> 
     teacher.on_autonomous_action(hub, "L1", 9, "Wait", "SwitchOff")
     _until_idle(teacher, hub)
     assert len(hub.relabels) == 1  # relabelled once
+
+
+def test_a_slip_overtaken_by_another_before_the_robot_acts_is_still_recalled() -> None:
+    """Two wrong labels to L1 in a row, neither carried out (its state had moved on each
+    time): the first is not forgotten when the second is given, and L1's repeat of the
+    first one's wrong move recalls it."""
+    spec = TeacherSpec(oracle="lamps:switch_off_lit", model="human", mistake_rate=1.0)
+    teacher, hub = _slip(spec)  # demo-1: Wait at a lit lamp
+    hub.truth["L1"], hub.truth_at["L1"] = {"lit": False}, hub.now
+    hub.request = PendingRequest("L1", 5, hub.now, hub.now, confidence=0.0)
+    _until_idle(teacher, hub)
+    assert [a for a, _ in hub.answers] == ["Wait", "SwitchOff"]  # demo-2: wrong too
+    teacher.on_autonomous_action(hub, "L1", 7, "Wait", "SwitchOff")
+    _until_idle(teacher, hub)
+    assert hub.corrections == [("L1", 7, "SwitchOff")]
+    assert hub.relabels == [("L1", "demo-1", "SwitchOff")]
