@@ -252,20 +252,31 @@ class HubRuntime:
         """Stop, write the session summary (the same file for every teacher) and return it."""
         if self.summary is not None:
             return self.summary
+        for h in self._handles:
+            h.close()
+        self._drain_inbox()
         self.summary = {**self.hub.summary(), "hub_inbox_dropped": self.inbox.dropped}
         # the phase the hub ends in, sent so that it arrives: a launcher that started no
         # hub of its own ends the run when an attached hub says its evaluation is done
         self.hub.publish_teacher_status(reliable=True)
         self.hub.close()
         self._decisions.close()
-        for h in self._handles:
-            h.close()
         self._close_transport()
         cfg = self.cfg
         cfg.summary_file.parent.mkdir(parents=True, exist_ok=True)
         cfg.summary_file.write_text(json.dumps(self.summary, indent=2))
         log.info("hub %s stopped; summary in %s", cfg.hub_id, cfg.summary_file)
         return self.summary
+
+    def _drain_inbox(self) -> None:
+        """Handle what arrived before the subscriptions closed, so that the summary counts
+        it (a robot's last acknowledgements and statuses, a rejected message), without a
+        teacher: nothing is answered once the hub is stopping."""
+        teacher, self.hub.teacher = self.hub.teacher, None
+        while batch := self.inbox.drain():
+            for key, payload in batch:
+                self.hub.handle(key, payload)
+        self.hub.teacher = teacher  # its figures are in the summary
 
     def _close_transport(self) -> None:
         if self._owns_transport:
