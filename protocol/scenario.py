@@ -478,7 +478,8 @@ SELECTIONS = (
     "round_robin",
     "least_confident",
     "fewest_taught",
-)  # teacher_hub.selection
+    "most_autonomous",
+)  # teacher_hub.selection's table; tests/unit/test_scenario.py checks they agree
 
 
 @dataclass(frozen=True)

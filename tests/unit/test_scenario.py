@@ -135,3 +135,12 @@ def test_an_exact_sent_value_or_teammate_copy_names_that_state_feature_alone():
     names = sc.state_names("B")
     exact = [names[i] for i in exact_features(RobotConfig(sc, "B", SessionConfig(session="s")))]
     assert exact == ["PassCount_sent", "A.PassCount"]  # not B's own PassCount
+
+
+def test_the_scenario_admits_every_selection_function_the_hub_has():
+    """protocol cannot import teacher_hub, so it names the functions itself: a function
+    added to the hub's table but not here would be refused in every scenario."""
+    from protocol.scenario import SELECTIONS as ADMITTED
+    from teacher_hub.selection import SELECTIONS as IMPLEMENTED
+
+    assert ADMITTED == IMPLEMENTED
