@@ -10,6 +10,7 @@ import logging
 import math
 import os
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from deploy.demos import ACTIONS as DEMO_ACTIONS
 from deploy.demos import add_arguments as add_demos_arguments
 from protocol.errors import FlexmlfdError
 from protocol.keys import Keys
-from protocol.runtime import setup_logging, stop_on_signals
+from protocol.runtime import interrupted_exit_code, setup_logging, stop_on_signals, stopped_by
 from protocol.scenario import Scenario, load_scenario
 from protocol.session import SessionConfig, add_session_arguments, session_from_args
 
@@ -279,14 +280,24 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         answer_withdrawn=bool(args.answer_withdrawn),
         teachers=args.teachers,
     )
-    report = run(cfg, stop_on_signals(), command="flexmlfd " + " ".join(sys.argv[1:]))
+    stop = stop_on_signals()
+    report = run(cfg, stop, command="flexmlfd " + " ".join(sys.argv[1:]))
     print((Path(cfg.out_dir) / "results.md").read_text())
     failed = sum(r["trials"] - r["completed"] for r in report["rows"])
     print(
         f"results in {cfg.out_dir}/ (results.md, results.json, results.png); "
         f"{failed} trial(s) did not complete"
     )
-    return 0
+    return _study_stopped("experiment", stop) if stop.is_set() else 0
+
+
+def _study_stopped(command: str, stop: threading.Event) -> int:
+    """A study stopped before its last trial: say so, and exit as an interrupted run."""
+    print(
+        f"flexmlfd {command}: stopped by {stopped_by(stop)}; the trials finished before"
+        " are reported, the one then running is not"
+    )
+    return interrupted_exit_code(stop)
 
 
 def _int_list(text: str) -> tuple[int, ...]:
@@ -327,10 +338,13 @@ def cmd_scale(args: argparse.Namespace) -> int:
         teachers=args.teachers,
         teacher_model=args.teacher_model or "",
     )
-    report = run(cfg, stop_on_signals(), command="flexmlfd " + " ".join(sys.argv[1:]))
+    stop = stop_on_signals()
+    report = run(cfg, stop, command="flexmlfd " + " ".join(sys.argv[1:]))
     print((Path(cfg.out_dir) / "results.md").read_text())
     failed = 0 if cfg.max_sim_time else sum(r["trials"] - r["completed"] for r in report["rows"])
     print(f"results in {cfg.out_dir}/ (results.md, results.json, scale.png, selection.png)")
+    if stop.is_set():
+        return _study_stopped("scale", stop)
     return 1 if failed else 0
 
 

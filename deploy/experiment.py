@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import signal
 import socket
 import statistics
 import subprocess
@@ -64,8 +65,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_trial(scenario: str, seed: int, out: Path, cfg: ExperimentConfig) -> dict[str, Any]:
-    """One `flexmlfd up` run; returns its summary (with ``ok`` False if it failed)."""
+def run_trial(
+    scenario: str,
+    seed: int,
+    out: Path,
+    cfg: ExperimentConfig,
+    stop: threading.Event | None = None,
+) -> dict[str, Any]:
+    """One `flexmlfd up` run; returns its summary (with ``ok`` False if it failed). When
+    ``stop`` is set the run is interrupted (SIGINT: `up` stops its processes and writes
+    what it has), and the caller should not count it as a trial."""
     name = Path(scenario).stem
     session = f"exp-{name}-{seed}"
     argv = [
@@ -101,7 +110,11 @@ def run_trial(scenario: str, seed: int, out: Path, cfg: ExperimentConfig) -> dic
     with out.with_name(f"{out.name}-up.log").open("wb") as log:  # `up` clears ``out``
         proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
         peak = TreeMemory(proc.pid)
+        interrupted = False
         while proc.poll() is None:
+            if stop is not None and stop.is_set() and not interrupted:
+                proc.send_signal(signal.SIGINT)
+                interrupted = True
             peak.sample()
             with contextlib.suppress(subprocess.TimeoutExpired):
                 proc.wait(timeout=MEMORY_SAMPLE_PERIOD)
@@ -314,9 +327,14 @@ def run(cfg: ExperimentConfig, stop: threading.Event | None = None, command: str
                     break
                 seed = cfg.first_seed + k
                 progress.update(task, description=f"{name} seed {seed}")
-                trial = run_trial(scenario, seed, out / name / f"seed-{seed}", cfg)
+                trial = run_trial(scenario, seed, out / name / f"seed-{seed}", cfg, stop)
+                if stop.is_set():  # interrupted: not a trial that failed
+                    break
                 results[name].append(trial)
                 progress.advance(task)
+            if stop.is_set():
+                break
+    results = {name: trials for name, trials in results.items() if trials}
     rows = [aggregate(name, trials) for name, trials in results.items()]
     report = {
         "config": {
@@ -331,5 +349,6 @@ def run(cfg: ExperimentConfig, stop: threading.Event | None = None, command: str
     }
     (out / "results.json").write_text(json.dumps(report, indent=2))
     (out / "results.md").write_text(markdown(rows, cfg, command))
-    plot(rows, out)
+    if rows:
+        plot(rows, out)
     return report

@@ -43,6 +43,7 @@ from deploy.report import print_summary, progress_table
 from protocol.errors import ConfigError, FlexmlfdError, TransportError
 from protocol.keys import KeyKind, Keys
 from protocol.messages import Status, TeacherStatus, decode
+from protocol.runtime import interrupted_exit_code, stopped_by
 from protocol.scenario import Scenario
 from protocol.transport import ZenohTransport
 from robot_agent import fit_pool
@@ -63,9 +64,6 @@ ROLES = ("robot", "world", "hub", "router")
 #: Wall seconds the launcher waits, after an attached hub reported its evaluation done,
 #: for the hub to write the summary (the hub writes it once it has closed its session).
 SUMMARY_WAIT = 10.0
-
-#: Exit code of a run stopped by code rather than by a signal (as if by Ctrl-C).
-STOPPED = 130
 
 
 @dataclass(frozen=True)
@@ -434,7 +432,7 @@ def run(
         if cfg.view and cfg.recording.exists():
             print(f"recording: {cfg.recording}   (open it with: rerun {cfg.recording})")
     elif exit_code in _INTERRUPTED:
-        how = _stopped_by(stop)
+        how = stopped_by(stop)
         print(
             f"flexmlfd up: stopped by {how} after {time.monotonic() - started_at:.0f} s; "
             f"every process stopped (exit code {exit_code}); logs: {data / 'logs'}"
@@ -444,16 +442,6 @@ def run(
 
 #: Exit codes of a run that was stopped rather than failed: by SIGINT, SIGTERM or code.
 _INTERRUPTED = (128 + signal.SIGINT, 128 + signal.SIGTERM)
-
-
-def _stopped_by(stop: threading.Event) -> str:
-    signum = getattr(stop, "signum", None)
-    return signal.Signals(signum).name if signum else "request"
-
-
-def _interrupted_code(stop: threading.Event) -> int:
-    signum = getattr(stop, "signum", None)
-    return 128 + signum if signum else STOPPED
 
 
 def _wait_for_summary(path: Path, since: float, stop: threading.Event) -> None:
@@ -537,8 +525,8 @@ def _supervise(
                     next_line = time.monotonic() + 10
                     _log_progress(monitor)
                 stop.wait(0.25)
-            log.info("stopped by %s: stopping all processes", _stopped_by(stop))
-            return _interrupted_code(stop)
+            log.info("stopped by %s: stopping all processes", stopped_by(stop))
+            return interrupted_exit_code(stop)
         finally:
             if live is not None:
                 live.stop()

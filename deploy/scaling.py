@@ -297,13 +297,19 @@ def run(cfg: ScaleConfig, stop: threading.Event | None = None, command: str = ""
                 path = cell / f"scenario-seed-{seed}.toml"
                 scenario = variant(cfg.base(mode), n, mode, selection, cfg.max_sim_time)
                 path.write_text(tomli_w.dumps(scenario))
-                trial = run_trial(str(path), seed, where, exp)
+                trial = run_trial(str(path), seed, where, exp, stop)
+                if stop.is_set():  # interrupted: not a trial that failed
+                    break
                 trial["metrics"] = trial_metrics(trial)
                 trials.append(trial)
                 progress.advance(task)
-            row = {"n": n, "mode": mode, "selection": selection, "sel_n": cfg.selection_robots}
-            results.append({**row, **aggregate(trials), "runs": trials})
-            (out / "results.json").write_text(json.dumps(_report(cfg, command, results), indent=2))
+            if trials:
+                row = {"n": n, "mode": mode, "selection": selection, "sel_n": cfg.selection_robots}
+                results.append({**row, **aggregate(trials), "runs": trials})
+                report = _report(cfg, command, results)
+                (out / "results.json").write_text(json.dumps(report, indent=2))
+            if stop.is_set():
+                break
     rows = [{k: v for k, v in r.items() if k != "runs"} for r in results]
     (out / "results.md").write_text(markdown(rows, command, cfg))
     if rows:

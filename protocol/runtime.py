@@ -23,6 +23,22 @@ class StopEvent(threading.Event):
     signum: int | None = None
 
 
+#: Exit code of a run stopped by code rather than by a signal (as if by Ctrl-C).
+STOPPED_BY_CODE = 130
+
+
+def stopped_by(stop: threading.Event) -> str:
+    """What stopped a run: the signal's name (``SIGTERM``), or "request" if code did."""
+    signum = getattr(stop, "signum", None)
+    return signal.Signals(signum).name if signum else "request"
+
+
+def interrupted_exit_code(stop: threading.Event) -> int:
+    """``128 + signum`` for a run a signal stopped, else STOPPED_BY_CODE."""
+    signum = getattr(stop, "signum", None)
+    return 128 + signum if signum else STOPPED_BY_CODE
+
+
 def stop_on_signals(stop: threading.Event | None = None) -> threading.Event:
     """Return an Event set by SIGINT or SIGTERM so main loops can exit and close sessions.
 

@@ -4,13 +4,15 @@ trial is a whole `flexmlfd up` run, and the tables, JSON and plots come from its
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import tomllib
 
+import psutil
 import pytest
 
-from tests.fixtures.processes import REPO
+from tests.fixtures.processes import REPO, exit_code, jsonl_rows, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -86,3 +88,26 @@ def test_experiment_tabulates_trials_of_a_task(tmp_path):
     assert row["requests_by_reason"]["no_data"]["mean"] >= 1  # every robot's first request
     assert row["wrong_labels_stored"]["mean"] == 0  # the fast teacher makes no mistakes
     assert (out / "results.png").stat().st_size > 10_000
+
+
+def test_a_stopped_experiment_ends_its_running_trial_and_records_no_trial(tmp_path, processes):
+    """SIGTERM to `flexmlfd experiment` while a trial runs: the trial's `up` is stopped
+    with all its processes at once (not left to finish), the interrupted run is not
+    recorded as a failed trial, and no further trial starts."""
+    out = tmp_path / "exp"
+    proc = processes.start(
+        "experiment",
+        *("experiment", "world_sim/tasks/ballsort/scenarios/task1.toml"),
+        *("--trials", "3", "--speed", "20", "--out", str(out)),
+    )
+    first = out / "task1" / "seed-1" / "decisions.jsonl"
+    assert wait_until(lambda: len(jsonl_rows(first)) > 20, 120), processes.log("experiment")
+    tree = psutil.Process(proc.pid).children(recursive=True)
+    assert len(tree) >= 5, tree  # up, router, world, hub and the robots are running
+    proc.send_signal(signal.SIGTERM)
+    assert exit_code(proc, 60) == 128 + signal.SIGTERM, processes.log("experiment")
+    assert "stopped by SIGTERM" in processes.log("experiment")
+    assert wait_until(lambda: not any(p.is_running() and p.status() != "zombie" for p in tree), 10)
+    report = json.loads((out / "results.json").read_text())
+    assert report["trials"] == {} and report["rows"] == []
+    assert not (out / "task1" / "seed-2").exists(), "no trial after the stop"
