@@ -39,6 +39,7 @@ METRICS = (  # (key, label) of each per-trial figure, in table and plot order
     ("queue_mean", "simultaneous requests, mean"),
     ("queue_max", "simultaneous requests, max"),
     ("idle_per_robot", "robot idle (waiting) time (s)"),
+    ("return_on_effort", "return on effort (correct autonomous actions per teacher-second)"),
     ("eval_success", "eval episodes solved (share)"),
     ("wall_s", "wall time (s)"),
     ("peak_rss_mb", "peak memory, all processes (MB)"),
@@ -150,10 +151,21 @@ def trial_metrics(summary: dict[str, Any]) -> dict[str, float | None]:
         "idle_per_robot": statistics.fmean(r.get("waiting_time", 0.0) for r in robots)
         if robots
         else None,
+        "return_on_effort": _return_on_effort(summary.get("teachers", {})),
         "eval_success": outcomes.get("success", 0) / judged if judged else None,
         "wall_s": summary.get("resources", {}).get("wall_s"),
         "peak_rss_mb": summary.get("resources", {}).get("peak_rss_mb"),
     }
+
+
+def _return_on_effort(teachers: dict[str, dict[str, Any]]) -> float | None:
+    """The fleet's: its correct autonomous actions per second any teacher was busy (each
+    teacher's return, docs/protocol.md, weighted by its busy time)."""
+    busy = sum(t.get("busy_time") or 0.0 for t in teachers.values())
+    earned = sum(
+        (t.get("return_on_effort") or 0.0) * (t.get("busy_time") or 0.0) for t in teachers.values()
+    )
+    return earned / busy if busy > 0 else None
 
 
 def _mean_sd(values: list[float]) -> dict[str, float | None]:
@@ -215,8 +227,11 @@ def plot(rows: list[dict[str, Any]], out: Path, default_selection: str) -> list[
 
     paths = []
     by_mode = [r for r in rows if r["selection"] == default_selection]
-    fig, axes = plt.subplots(3, 4, figsize=(17, 10))
-    for ax, (key, label) in zip(axes.flat, METRICS, strict=True):
+    grid = -(-len(METRICS) // 4)  # rows of four panels
+    fig, axes = plt.subplots(grid, 4, figsize=(17, 3.4 * grid))
+    for ax in axes.flat[len(METRICS) :]:
+        ax.set_visible(False)
+    for ax, (key, label) in zip(axes.flat, METRICS, strict=False):
         for mode in MODES:
             pts = sorted(
                 (r["n"], r[key])
@@ -242,7 +257,10 @@ def plot(rows: list[dict[str, Any]], out: Path, default_selection: str) -> list[
     plt.close(fig)
     compared = [r for r in rows if r["mode"] == "synchronous" and r["n"] == rows[0]["sel_n"]]
     if len({r["selection"] for r in compared}) > 1:
-        wanted = ("demos_total", "learning_time", "wait_mean", "wait_p95", "idle_per_robot")
+        wanted = (
+            *("demos_total", "learning_time", "wait_mean", "wait_p95", "idle_per_robot"),
+            *("busy_share", "return_on_effort"),
+        )
         # a fixed budget ends every trial before learning does: no learning-time panel
         keys = [k for k in wanted if any(r[k]["mean"] is not None for r in compared)]
         fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.8))
