@@ -329,6 +329,7 @@ def cmd_scale(args: argparse.Namespace) -> int:
         trials=args.trials,
         selections=args.selections,
         selection_robots=args.selection_robots,
+        selection_modes=args.selection_modes,
         speed=args.speed,
         first_seed=args.seed,
         out_dir=args.out,
@@ -699,6 +700,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=2, help="trials per cell (2)")
     p.add_argument("--selections", type=_name_list, default=(), help="compare these f(D)")
     p.add_argument("--selection-robots", type=int, default=7, help="N for the comparison")
+    p.add_argument(
+        "--selection-modes",
+        type=_name_list,
+        default=("synchronous",),
+        help="learning modes of the comparison (synchronous)",
+    )
     p.add_argument("--speed", type=float, default=5.0, help="simulation speed factor (5)")
     p.add_argument("--seed", type=int, default=1, help="first seed (trial k uses seed + k)")
     p.add_argument("--out", default="results/scale", help="output directory")

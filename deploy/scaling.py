@@ -52,8 +52,9 @@ class ScaleConfig:
     robots: tuple[int, ...] = (1, 3, 5, 7)
     modes: tuple[str, ...] = MODES
     trials: int = 2
-    selections: tuple[str, ...] = ()  # compared at selection_robots, synchronous mode
+    selections: tuple[str, ...] = ()  # compared at selection_robots in selection_modes
     selection_robots: int = 7
+    selection_modes: tuple[str, ...] = ("synchronous",)
     speed: float = 5.0
     first_seed: int = 1
     out_dir: str = "results/scale"
@@ -69,23 +70,22 @@ class ScaleConfig:
         for mode, _ in self.mode_scenarios:
             if mode not in MODES:
                 raise ConfigError("mode_scenarios", f"unknown mode {mode!r}; known: {MODES}")
-        for mode in self.modes:
+        for mode in (*self.modes, *self.selection_modes):
+            if mode not in MODES:
+                raise ConfigError("modes", f"unknown {mode!r}; known: {', '.join(MODES)}")
             if len(self.base(mode).get("robots", [])) != 1:
                 raise ConfigError(
                     "scenario", f"{self.scenario_of(mode)} needs exactly one [[robots]] entry"
                 )
         if not self.robots or any(n < 1 for n in self.robots):
             raise ConfigError("robots", f"must be numbers >= 1, got {self.robots}")
-        for mode in self.modes:
-            if mode not in MODES:
-                raise ConfigError("modes", f"unknown {mode!r}; known: {', '.join(MODES)}")
         for name in self.selections:
             if name not in SELECTIONS:
                 raise ConfigError("selections", f"unknown {name!r}; known: {SELECTIONS}")
         if self.trials < 1:
             raise ConfigError("trials", f"must be >= 1, got {self.trials}")
         for n in set(self.robots) | {self.selection_robots}:
-            for mode in self.modes:  # every variant must be a valid scenario
+            for mode in {*self.modes, *self.selection_modes}:  # every variant must be valid
                 scenario_from_dict(variant(self.base(mode), n, mode, ""))
 
     def scenario_of(self, mode: str) -> str:
@@ -255,42 +255,64 @@ def plot(rows: list[dict[str, Any]], out: Path, default_selection: str) -> list[
     paths.append(out / "scale.png")
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
-    compared = [r for r in rows if r["mode"] == "synchronous" and r["n"] == rows[0]["sel_n"]]
-    if len({r["selection"] for r in compared}) > 1:
-        wanted = (
-            *("demos_total", "learning_time", "wait_mean", "wait_p95", "idle_per_robot"),
-            *("busy_share", "return_on_effort"),
-        )
-        # a fixed budget ends every trial before learning does: no learning-time panel
-        keys = [k for k in wanted if any(r[k]["mean"] is not None for r in compared)]
-        fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.8))
-        names = [r["selection"] for r in compared]
-        for ax, key in zip(axes, keys, strict=True):
-            ax.bar(
-                names,
-                [r[key]["mean"] or 0.0 for r in compared],
-                yerr=[r[key]["sd"] or 0.0 for r in compared],
-                capsize=3,
-            )
-            ax.set_title(dict(METRICS)[key], fontsize=10)
-            ax.tick_params(axis="x", rotation=30)
-        fig.suptitle(f"selection functions, N = {rows[0]['sel_n']}, synchronous start")
-        fig.tight_layout()
-        paths.append(out / "selection.png")
-        fig.savefig(paths[-1], dpi=100)
-        plt.close(fig)
+    for mode in MODES:
+        compared = [r for r in rows if r["mode"] == mode and r["n"] == rows[0]["sel_n"]]
+        if len({r["selection"] for r in compared}) > 1:
+            name = "selection.png" if mode == "synchronous" else f"selection-{mode}.png"
+            paths.append(_selection_figure(compared, mode, out / name))
     return paths
+
+
+def _selection_figure(compared: list[dict[str, Any]], mode: str, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    wanted = (
+        *("demos_total", "learning_time", "wait_mean", "wait_p95", "idle_per_robot"),
+        *("busy_share", "return_on_effort"),
+    )
+    # a fixed budget ends every trial before learning does: no learning-time panel
+    keys = [k for k in wanted if any(r[k]["mean"] is not None for r in compared)]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.8))
+    names = [r["selection"] for r in compared]
+    for ax, key in zip(axes, keys, strict=True):
+        ax.bar(
+            names,
+            [r[key]["mean"] or 0.0 for r in compared],
+            yerr=[r[key]["sd"] or 0.0 for r in compared],
+            capsize=3,
+        )
+        ax.set_title(dict(METRICS)[key], fontsize=10)
+        ax.tick_params(axis="x", rotation=30)
+    fig.suptitle(f"selection functions, N = {compared[0]['sel_n']}, {mode}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _default_selection(cfg: ScaleConfig) -> str:
+    return cfg.base("synchronous").get("teacher", {}).get("selection", "random")
+
+
+def plan_cells(cfg: ScaleConfig) -> list[tuple[int, str, str]]:
+    """The (robots, mode, selection) cells in run order: every N in every mode with the
+    scenario's selection, then the compared functions at ``selection_robots`` in each
+    selection mode, beside that mode's baseline."""
+    default = _default_selection(cfg)
+    cells = [(n, mode, default) for n in cfg.robots for mode in cfg.modes]
+    for mode in cfg.selection_modes if cfg.selections else ():
+        for selection in (default, *cfg.selections):
+            if (cfg.selection_robots, mode, selection) not in cells:
+                cells.append((cfg.selection_robots, mode, selection))
+    return cells
 
 
 def run(cfg: ScaleConfig, stop: threading.Event | None = None, command: str = "") -> dict:
     stop = stop or threading.Event()
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    default_selection = cfg.base("synchronous").get("teacher", {}).get("selection", "random")
-    cells = [(n, mode, default_selection) for n in cfg.robots for mode in cfg.modes]
-    cells += [
-        (cfg.selection_robots, "synchronous", s) for s in cfg.selections if s != default_selection
-    ]
+    default_selection = _default_selection(cfg)
+    cells = plan_cells(cfg)
     exp = ExperimentConfig(
         scenarios=(cfg.scenario,),
         speed=cfg.speed,
