@@ -191,6 +191,51 @@ def experiment_figure(rows: list[dict[str, Any]]) -> Figure:
     return fig
 
 
+def fleet_progress(decisions: Path) -> tuple[list[tuple[float, int]], list[tuple[float, int]]]:
+    """From a trial's ``decisions.jsonl``: (sim time, robots that count as learned) at
+    each change, and (sim time, labels stored so far: answers and corrections)."""
+    learned: dict[str, bool] = {}
+    robots_learned: list[tuple[float, int]] = [(0.0, 0)]
+    labels: list[tuple[float, int]] = [(0.0, 0)]
+    for row in read_decisions(decisions):
+        if row["kind"] == "status" and learned.get(row["robot"]) != row["learned"]:
+            learned[row["robot"]] = row["learned"]
+            robots_learned.append((row["t"], sum(learned.values())))
+        elif row["kind"] in ("request", "correction"):
+            labels.append((row["t"], labels[-1][1] + 1))
+    return robots_learned, labels
+
+
+def progress_figure(runs: dict[str, Path]) -> Figure:
+    """Several study cells (a folder of ``seed-*`` trial directories each, by label), one
+    line per trial: robots learned against simulated time, and labels stored."""
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, (label, cell) in enumerate(runs.items()):
+        trials = sorted(Path(cell).glob("seed-*/decisions.jsonl"))
+        if not trials:
+            raise ConfigError("runs", f"no seed-*/decisions.jsonl in {cell}")
+        for j, path in enumerate(trials):
+            for ax, series in zip(axes, fleet_progress(path), strict=True):
+                ax.step(
+                    *zip(*series, strict=True),
+                    where="post",
+                    color=colours[k % len(colours)],
+                    alpha=0.85,
+                    label=label if j == 0 else None,
+                )
+    for ax, title in zip(
+        axes, ("robots learned", "labels stored (answers + corrections)"), strict=True
+    ):
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("simulated time (s)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Fleet progress, one line per trial")
+    fig.tight_layout()
+    return fig
+
+
 def save(fig: Figure, out: str | Path) -> Path:
     out = Path(out)
     fig.savefig(out, dpi=110)
@@ -212,8 +257,11 @@ def _sum_stat(row: dict[str, Any], *names: str) -> tuple[float | None, float | N
     return sum(s["mean"] for s in stats), sum(s["sd"] ** 2 for s in stats) ** 0.5
 
 
-if __name__ == "__main__":  # python -m deploy.figures OUT.png LABEL=DIR ...
+if __name__ == "__main__":  # python -m deploy.figures [--progress] OUT.png LABEL=DIR ...
     import sys
 
-    target, *pairs = sys.argv[1:]
-    print(plot_teachers(dict(p.split("=", 1) for p in pairs), target))
+    args = sys.argv[1:]
+    progress = args[:1] == ["--progress"]
+    target, *pairs = args[1:] if progress else args
+    runs = dict(p.split("=", 1) for p in pairs)
+    print(save(progress_figure(runs), target) if progress else plot_teachers(runs, target))

@@ -74,3 +74,29 @@ def test_teachers_plot_draws_no_bar_for_a_scenario_a_teacher_did_not_learn(rows,
         assert ax.get_ylim()[0] == 0.0
     plt.close(fig)
     assert plot_teachers(runs, tmp_path / "teachers.png").stat().st_size > 10_000
+
+
+def test_fleet_progress_counts_robots_learned_and_labels_stored(tmp_path):
+    """A robot that loses its learned status counts no more; answers and corrections both
+    count as labels; each cell's trials draw one line each."""
+    from deploy.figures import fleet_progress, progress_figure, save
+
+    rows = [
+        {"t": 1.0, "kind": "status", "robot": "a", "learned": False},
+        {"t": 2.0, "kind": "request", "robot": "a"},
+        {"t": 3.0, "kind": "correction", "robot": "b"},
+        {"t": 4.0, "kind": "status", "robot": "a", "learned": True},
+        {"t": 4.5, "kind": "status", "robot": "a", "learned": True},
+        {"t": 5.0, "kind": "status", "robot": "b", "learned": True},
+        {"t": 6.0, "kind": "status", "robot": "a", "learned": False},
+    ]
+    for seed in (1, 2):
+        trial = tmp_path / "cell" / f"seed-{seed}"
+        trial.mkdir(parents=True)
+        (trial / "decisions.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    learned, labels = fleet_progress(tmp_path / "cell" / "seed-1" / "decisions.jsonl")
+    assert learned == [(0.0, 0), (1.0, 0), (4.0, 1), (5.0, 2), (6.0, 1)]
+    assert labels == [(0.0, 0), (2.0, 1), (3.0, 2)]
+    fig = progress_figure({"random": tmp_path / "cell"})
+    assert len(fig.axes[0].lines) == 2  # one per trial
+    assert save(fig, tmp_path / "progress.png").stat().st_size > 10_000
