@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import json
 import signal
+import time
 
 import psutil
 import pytest
 
+from deploy.launcher import wait_for_port
 from protocol.keys import Keys
 from protocol.scenario import load_scenario
 from protocol.session import SessionConfig
@@ -40,18 +42,22 @@ def test_sigkill_mid_learning_loses_nothing_and_resumes_the_same_policy(
     keys = Keys(session_name)
 
     processes.start("router", "router", "--listen", endpoint, "--no-multicast")
-    robot_a = processes.start("robot-A", "robot", TASK1, "--id", "A", *common, *net)
-    robot_b = processes.start("robot-B", "robot", TASK1, "--id", "B", *common, *net)
-    hub = processes.start("hub", "hub", TASK1, *common, *net, "--summary", str(tmp_path / "s.json"))
-    processes.start("world", "world", TASK1, *common, *net)
-
+    assert wait_for_port(endpoint, time.monotonic() + 30), processes.log("router")
     rec = Recorder(keys)
     probe_net = SessionConfig(session=session_name, connect=(endpoint,), multicast=False)
+    # the probe subscribes before any robot starts: it must see every acknowledgement
     with ZenohTransport(probe_net) as probe:
         probe.subscribe(keys.all_robots("ack"), rec)
         probe.subscribe(keys.all_robots("status"), rec)
-        # Kill A the moment its 4th demonstration is acknowledged, mid-learning.
-        assert wait_until(lambda: len(rec.acked["A"]) >= 4, 120, interval=0.001)
+        robot_a = processes.start("robot-A", "robot", TASK1, "--id", "A", *common, *net)
+        robot_b = processes.start("robot-B", "robot", TASK1, "--id", "B", *common, *net)
+        hub = processes.start(
+            "hub", "hub", TASK1, *common, *net, "--summary", str(tmp_path / "s.json")
+        )
+        processes.start("world", "world", TASK1, *common, *net)
+        # Kill A mid-learning: once its 2nd demonstration is acknowledged and it has
+        # decided with a policy (Task 1 takes 4 per robot: the 4th ends its learning).
+        assert wait_until(lambda: _mid_learning(rec), 120, interval=0.001), processes.log("hub")
         robot_a.send_signal(signal.SIGKILL)
         robot_a.wait(10)
         with rec.lock:
@@ -98,6 +104,11 @@ def test_sigkill_mid_learning_loses_nothing_and_resumes_the_same_policy(
     hub_count = summary["robots"]["A"]["demonstrations"] + summary["robots"]["A"]["corrections"]
     assert hub_count <= len(final)
     print(f"A: {len(acked_all)} acknowledged, {len(final)} on disk, hub counted {hub_count}")
+
+
+def _mid_learning(rec: Recorder) -> bool:
+    with rec.lock:
+        return len(rec.acked["A"]) >= 2 and any(s.policy_size > 0 for s in rec.status["A"])
 
 
 def _wait_log(processes, name: str, needle: str, timeout: float = 60) -> str:
