@@ -40,8 +40,9 @@ from protocol.validation import JSON, Invalid, Limits, check
 
 # 4: answers name the state judged (seen_at); forget and relabel. 5: a request says
 # whether the robot's stored labels around its state agree (hovering). 6: teachers attach
-# to the hub over the network (Offer, OfferClosed, TeacherReply)
-PROTOCOL_VERSION = 6
+# to the hub over the network (Offer, OfferClosed, TeacherReply). 7: an attached teacher
+# relabels its own answer (TeacherReply kind "relabel")
+PROTOCOL_VERSION = 7
 MAX_PAYLOAD_BYTES = 1 << 20
 MAX_STR = 256
 MAX_ITEMS = 4096
@@ -769,8 +770,9 @@ class OfferClosed(Message):
 class TeacherReply(Message):
     """Teacher → hub: ``kind`` "answer" (``action`` for request ``request_id`` of
     ``robot_id``, about the state at sim time ``seen_at``, -1: now), "pass" (give the
-    request back) or "correct" (``action`` is right for autonomous decision
-    ``decision_id``). The envelope's sender is the teacher's name."""
+    request back), "correct" (``action`` is right for autonomous decision
+    ``decision_id``) or "relabel" (``action`` replaces the label this teacher gave in its
+    answer to request ``request_id``). The envelope's sender is the teacher's name."""
 
     TYPE: ClassVar[str] = "teacher_reply"
     kind: Str

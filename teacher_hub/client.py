@@ -11,8 +11,9 @@ either reads of the hub is an :class:`OfferDesk`: the offered request, the world
 and ground truth, and the robots' statuses, behind the same small API as the hub core.
 It watches the robots' autonomous actions itself (the hub's judging,
 teacher_hub.evaluation, fed the same messages) so that a wrong one can be corrected, as
-at the hub; the hub takes one correction per decision. Any other program can be a
-teacher the same way (docs/protocol.md, Teachers).
+at the hub; the hub takes one correction per decision. A slip of its own that it sees
+carried out it relabels (kind "relabel"; the hub sends the robot the edit). Any other
+program can be a teacher the same way (docs/protocol.md, Teachers).
 """
 
 from __future__ import annotations
@@ -112,6 +113,7 @@ class OfferDesk:
         self.answers = 0
         self.corrections = 0
         self.passes = 0
+        self.relabels = 0
         self.phase = Phase.LEARNING  # as this teacher judges it (the hub has the last word)
         self.teaching = True  # corrections still taken (Evaluation.teaching), as judged here
         self.outcomes: dict[str, int] = {}
@@ -185,7 +187,10 @@ class OfferDesk:
         action: str,
         seen_at: float = -1.0,
         known_wrong: bool = False,
-    ) -> bool:
+    ) -> str:
+        """Answer the request offered for ``robot_id``, or the one withdrawn while held (a
+        late answer); returns what ``relabel`` takes to replace this label (the request's
+        id, as text), or "" if there is no such request."""
         held = self.pending.get(robot_id)
         if held is not None and held.request_id == request_id:
             del self.pending[robot_id]
@@ -194,19 +199,29 @@ class OfferDesk:
         elif (late := self.late_request(robot_id)) is not None and late.request_id == request_id:
             del self.late[robot_id]
         else:
-            return False
+            return ""
         reply = TeacherReply("answer", robot_id, request_id, 0, action, seen_at)
         self.out.send(self.reply_key, reply, reliable=True)
         self.answers += 1
-        return True
+        return str(request_id)
 
     def late_request(self, robot_id: str) -> Request | None:
         """The robot's request withdrawn while this teacher held it, which it may still
         answer (a late answer; the hub takes it once)."""
         return self.late.get(robot_id)
 
-    #: edits of stored demonstrations are the hub's (the access control says so)
-    can_repair = False
+    #: the teacher may relabel its own answers; the hub sends the edit (the access
+    #: control lets only the hub edit a robot's store)
+    can_repair = True
+
+    def relabel(self, robot_id: str, answer: str, action: str, repair: bool = False) -> str:
+        """Replace the label of this teacher's answer ``answer`` (what ``demonstrate``
+        returned); the hub refuses it, with the reason, once the answer is no longer among
+        this teacher's newest or the policy is evaluated. ``repair``: always, here."""
+        reply = TeacherReply("relabel", robot_id, int(answer), 0, action)
+        self.out.send(self.reply_key, reply, reliable=True)
+        self.relabels += 1
+        return answer
 
     @property
     def corrections_enabled(self) -> bool:
@@ -360,6 +375,8 @@ class TeacherClient:
         view.remember_decision(status)
         if new_decision and status.mode == "autonomous" and status.action:
             view.note_autonomous(status.decision_id, status.action, self.desk.now)
+        elif new_decision and status.mode == "taught":  # where a slip of its own shows
+            self.teacher.on_taught_action(self.desk, owner, status.action)  # type: ignore[arg-type]
         self.evaluation.on_status(view, status, new_decision, self.desk.truth.get(owner))
         self.desk.phase = self.evaluation.phase
         self.desk.teaching = self.evaluation.teaching
@@ -405,6 +422,7 @@ class TeacherClient:
             "answers": self.desk.answers,
             "corrections": self.desk.corrections,
             "passes": self.desk.passes,
+            "relabels": self.desk.relabels,
             "wrong_labels": self.teacher.wrong_labels if scripted else None,
             "busy_time": self.desk.busy_time,
             "offers_closed": dict(self.desk.outcomes),

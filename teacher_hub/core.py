@@ -604,6 +604,10 @@ class HubCore:
             return
         if reply.kind == "correct":
             self.correct(rid, reply.decision_id, reply.action, seat=name)
+        elif reply.kind == "relabel":
+            demo_id = seat.answered_demos.pop((rid, request_id))
+            self.relabel(rid, demo_id, reply.action, repair=True)
+            seat.relabels += 1
         elif reply.kind == "pass":
             seat.close_offer(self.now)
             seat.passes += 1
@@ -617,8 +621,8 @@ class HubCore:
     def _refusal(self, seat: TeacherSeat, reply: TeacherReply) -> str:
         """Why the hub does not take this reply ("" if it does)."""
         rid = reply.robot_id
-        if reply.kind not in ("answer", "pass", "correct"):
-            return f"kind {clip(reply.kind, 32)!r} is not answer, pass or correct"
+        if reply.kind not in ("answer", "pass", "correct", "relabel"):
+            return f"kind {clip(reply.kind, 32)!r} is not answer, pass, correct or relabel"
         if rid not in self.robots:
             return f"robot {clip(rid, 64)!r} is not in the scenario"
         if reply.kind != "pass" and reply.action not in self.scenario.robot(rid).actions.names:
@@ -628,6 +632,12 @@ class HubCore:
                 return f"corrections are off ({self.phase})"
             if reply.decision_id in self._corrected[rid]:
                 return f"decision {reply.decision_id} of {rid} is already corrected"
+            return ""
+        if reply.kind == "relabel":
+            if not self.teaching:
+                return f"the policy is no longer taught ({self.phase})"
+            if (rid, reply.request_id) not in seat.answered_demos:
+                return f"request {reply.request_id} of {rid} is not one {seat.name} answered lately"
             return ""
         pending = self.pending.get(rid)
         if reply.kind == "answer" and self.late.get((rid, reply.request_id), ("",))[0] == seat.name:
@@ -664,6 +674,7 @@ class HubCore:
         self._note_answer(demo, self.robots[robot_id].request, known_wrong)
         self.waits.append(self.now - req.opened_at)
         self._send(robot_id, demo)
+        self.seats[seat].remember_answer(robot_id, request_id, demo.demo_id)
         if seat == LOCAL:
             self.seats[LOCAL].answers += 1
         self._remove_pending(robot_id, answered_by=seat)
@@ -689,6 +700,7 @@ class HubCore:
         self._note_answer(demo, asked, known_wrong, late=True)
         self.late_answered += 1
         self._send(robot_id, demo)
+        self.seats[seat].remember_answer(robot_id, request_id, demo.demo_id)
         self.seats[seat].answers += 1  # not ``answered``: the seat may hold a new offer
         if seat != LOCAL:  # the teacher hears its late answer went through
             self._close_offer(seat, robot_id, request_id, "answered", "late")
@@ -756,7 +768,7 @@ class HubCore:
         """Whether the policy may still be changed by a teacher (not evaluating)."""
         return self.evaluation.teaching
 
-    #: the hub's own teacher may relabel stored demonstrations (an attached one may not)
+    #: the hub's own teacher may relabel stored demonstrations (an attached one its answers)
     can_repair = True
 
     # -- telemetry and summary --------------------------------------------------------------

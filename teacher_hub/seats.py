@@ -9,6 +9,7 @@ nobody else until it answers, passes, leaves or the offer expires.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,6 +19,8 @@ __all__ = ["LOCAL", "MAX_TEACHERS", "Offered", "TeacherSeat"]
 LOCAL = "local"
 #: Attached teachers a hub keeps seats for; more are refused (counted, logged).
 MAX_TEACHERS = 64
+#: Per seat: its newest answers it may still relabel (robot, request) -> demonstration id.
+ANSWERS_KEPT = 64
 
 
 @dataclass(frozen=True)
@@ -47,8 +50,11 @@ class TeacherSeat:
     busy_time: float = 0.0
     reaction_sum: float = 0.0
     reaction_max: float = 0.0
+    relabels: int = 0  # of its own answers, relabelled at its word (kind "relabel")
     attached_at: float = 0.0
     passed: set[tuple[str, int]] = field(default_factory=set)
+    # what a "relabel" may name: this seat's newest answers, by (robot, request id)
+    answered_demos: OrderedDict[tuple[str, int], str] = field(default_factory=OrderedDict)
 
     @property
     def free(self) -> bool:
@@ -60,6 +66,11 @@ class TeacherSeat:
         if offer is not None:
             self.busy_time += max(0.0, now - offer.offered_at)
         return offer
+
+    def remember_answer(self, robot_id: str, request_id: int, demo_id: str) -> None:
+        self.answered_demos[(robot_id, request_id)] = demo_id
+        while len(self.answered_demos) > ANSWERS_KEPT:
+            self.answered_demos.popitem(last=False)
 
     def answered(self, now: float) -> None:
         offer = self.close_offer(now)
@@ -85,6 +96,7 @@ class TeacherSeat:
             "expired": self.expired,
             "refused": self.refused,
             "returned": self.returned,
+            "relabels": self.relabels,
             "busy_time": busy,
             "busy_share": busy / elapsed if elapsed > 0 else 0.0,
             "reaction_mean": self.reaction_sum / self.answers if self.answers else None,

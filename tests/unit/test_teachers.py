@@ -22,6 +22,7 @@ from teacher_hub.selection import PendingRequest
 from tests.fixtures.harness import MemorySession, attach_teacher, memory_session
 from tests.fixtures.paths import BALLSORT
 
+TASK1 = BALLSORT + "task1.toml"
 TASK2_SHARED = BALLSORT + "task2-shared.toml"
 
 
@@ -239,5 +240,48 @@ def test_attached_teachers_correct_wrong_autonomous_actions_once_each(tmp_path):
         assert sum(len(v) for v in stored.values()) == taken
         refused = figures["ann"]["refused"] + figures["bob"]["refused"]
         assert sent == taken + refused
+    finally:
+        session.close()
+
+
+def test_an_attached_teacher_relabels_its_own_slips_through_the_hub(tmp_path):
+    """An attached human-like teacher that sees a robot carry out one of its wrong labels
+    relabels it (kind "relabel"); the hub sends the robot the edit, and the robot's store
+    keeps the old label as history. Another teacher's answer it may not relabel."""
+    sc = load_scenario(TASK1, data_dir=str(tmp_path), teacher_model="human", mistake_rate=0.5)
+    session = memory_session(tmp_path, scenario=sc, teacher="none")
+    ann = attach_teacher(session, "ann", seed=3)
+    keys = Keys(session.scenario.session)
+    to_ann = _listen(session, keys.offer("hub", "ann"))
+    hub = session.hub
+    assert hub is not None
+    try:
+        assert session.run_until(lambda: hub.seats["ann"].relabels >= 1, max_sim_time=900)
+        session.pump()
+        relabelled = {}
+        for rid, robot in session.robots.items():
+            with sqlite3.connect(robot.store.path) as con:
+                relabelled[rid] = con.execute(
+                    "SELECT demo_id, old_action, new_action, sender FROM edits WHERE op = 'relabel'"
+                ).fetchall()
+        edits = [e for rows in relabelled.values() for e in rows]
+        assert len(edits) == hub.seats["ann"].relabels == ann.desk.relabels
+        assert all(old != new and sender == "hub" for _d, old, new, sender in edits)
+        assert ann.teacher.repairs == ann.desk.relabels
+        assert hub.summary()["teachers"]["ann"]["relabels"] == ann.desk.relabels
+
+        # bob relabels ann's answer: refused with the reason, nothing edited
+        rid, request_id = next(iter(hub.seats["ann"].answered_demos))
+        bob = attach_teacher(session, "bob")
+        to_bob = _listen(session, keys.offer("hub", "bob"))
+        session.pump()
+        bob.desk.relabel(rid, str(request_id), "Wait")
+        session.pump()
+        refusals = [m for m in to_bob if isinstance(m, OfferClosed) and m.outcome == "refused"]
+        assert [m.reason for m in refusals] == [
+            f"request {request_id} of {rid} is not one bob answered lately"
+        ]
+        assert hub.seats["ann"].relabels == len(edits)
+        assert not [m for m in to_ann if isinstance(m, OfferClosed) and m.outcome == "refused"]
     finally:
         session.close()
