@@ -41,8 +41,9 @@ from protocol.validation import JSON, Invalid, Limits, check
 # 4: answers name the state judged (seen_at); forget and relabel. 5: a request says
 # whether the robot's stored labels around its state agree (hovering). 6: teachers attach
 # to the hub over the network (Offer, OfferClosed, TeacherReply). 7: an attached teacher
-# relabels its own answer (TeacherReply kind "relabel")
-PROTOCOL_VERSION = 7
+# relabels its own answer (TeacherReply kind "relabel"). 8: a doubted-label request names
+# the stored demonstration it doubts (Request and Offer ``doubted_demo``, ``doubted_action``)
+PROTOCOL_VERSION = 8
 MAX_PAYLOAD_BYTES = 1 << 20
 MAX_STR = 256
 MAX_ITEMS = 4096
@@ -549,6 +550,9 @@ class Request(Message):
     ``hovering`` is true when the robot asks although its nearest stored demonstrations
     around ``state`` (3, all within its distance threshold) carry one and the same
     action: a request the method should not need, counted in the hub's summary.
+    A ``doubted_label`` request names the stored demonstration it doubts, the nearest
+    one the robot's classifier finds unlikely: ``doubted_demo`` (its id, "" if none) and
+    ``doubted_action`` (its label), so that the teacher may relabel a slip.
     """
 
     TYPE: ClassVar[str] = "request"
@@ -562,6 +566,8 @@ class Request(Message):
     confidence: Float
     opened_at: Float
     hovering: bool = False
+    doubted_demo: Str = ""
+    doubted_action: Str = ""
 
 
 class Demonstration(Message):
@@ -751,6 +757,8 @@ class Offer(Message):
     opened_at: Float
     expires_at: Float
     queue: int
+    doubted_demo: Str = ""
+    doubted_action: Str = ""
 
 
 class OfferClosed(Message):

@@ -46,7 +46,7 @@ from protocol.scenario import LearningSpec, RobotSpec, StopSpec
 from protocol.transport import Closeable, Transport
 from robot_agent.background import BackgroundLearner
 from robot_agent.hold import RelearnHold
-from robot_agent.policy import Decision, Reason
+from robot_agent.policy import Decision, Policy, Reason
 from robot_agent.pooling import GroupPool
 from robot_agent.progress import LearningProgress, StartGate
 from robot_agent.requests import HOVER_AFTER, OpenRequest, RequestLifecycle, is_hovering
@@ -186,6 +186,7 @@ class RobotAgent:
         demos = self.store.all()
         self.X = [np.asarray(d.state, dtype=float) for d in demos]
         self.y = [d.action for d in demos]
+        self.demo_ids = [d.demo_id for d in demos]  # row by row with X and y
         counts = self.store.counts()
         self.n_demos = counts["request"]
         self.n_corrections = counts["correction"]
@@ -380,6 +381,7 @@ class RobotAgent:
         if new:
             self.X.append(np.asarray(d.state, dtype=float))
             self.y.append(d.action)
+            self.demo_ids.append(d.demo_id)
             self.pool.received += 1
             self.learner.submit(np.array(self.X), list(self.y))
         return new
@@ -627,10 +629,30 @@ class RobotAgent:
         self.progress.request_opened()
         model = self.learner.current
         around = model.neighbour_labels(self.state, HOVER_AFTER) if model is not None else []
+        doubted = ("", "")
+        if decision.reason is Reason.DOUBTED_LABEL and model is not None:
+            doubted = self._doubted_demo(model)
         self.requests.open(
-            decision, self.state, self.now, episode=self.episode, hovering=is_hovering(around)
+            decision,
+            self.state,
+            self.now,
+            episode=self.episode,
+            hovering=is_hovering(around),
+            doubted=doubted,
         )
         self.mode = Mode.WAITING
+
+    def _doubted_demo(self, model: Policy) -> tuple[str, str]:
+        """The stored demonstration a doubted_label decision at the current state is about:
+        (its id, its action), or ("", "") if it is no longer stored (forgotten since the
+        policy was fitted). Found by its exact state and label: rows shift on a forget."""
+        near = model.doubted_near(self.state)
+        if near is None:
+            return "", ""
+        point, action = near
+        same = (np.asarray(self.X) / model.distance_scale == point).all(axis=1)
+        rows = np.flatnonzero(same & (np.asarray(self.y) == action))
+        return (self.demo_ids[int(rows[0])], action) if len(rows) else ("", "")
 
     def withdraw_request(self) -> None:
         """Withdraw the open request (the robot asks again if it is still unsure)."""
@@ -676,6 +698,7 @@ class RobotAgent:
         if new:
             self.X.append(np.asarray(state, dtype=float))
             self.y.append(demo.action)
+            self.demo_ids.append(demo.demo_id)
             if demo.kind == "request":
                 self.n_demos += 1
             else:

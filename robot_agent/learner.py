@@ -1040,6 +1040,7 @@ class CBALearner(BaseEstimator):
         classes, y_idx = self._fit_classifier(estimator, Xs, Xd, labels)
         believing: Policy | None = None
         doubted_points: NDArray[np.float64] | None = None
+        doubted_actions: tuple[str, ...] = ()
         trusted_points: NDArray[np.float64] | None = None
         if self.min_label_probability is not None and self.oof_proba_ is not None:
             # labels the classifier, fitted without them, finds unlikely: refitted without
@@ -1056,18 +1057,29 @@ class CBALearner(BaseEstimator):
                 others = np.unique(Xd[~self.doubted_labels_], axis=0)
                 # a doubted label whose very state the teacher has labelled since is
                 # settled: that answer is the nearer one and nothing is asked there again
-                open_doubts = Xd[unlikely]
+                open_doubts, doubt_actions = Xd[unlikely], named[unlikely]
                 if len(others):
                     index = NearestIndex(others)
-                    open_doubts = open_doubts[[index.nearest(p) > 0 for p in open_doubts]]
+                    still = np.array([index.nearest(p) > 0 for p in open_doubts], dtype=bool)
+                    open_doubts, doubt_actions = open_doubts[still], doubt_actions[still]
                 if len(open_doubts):
                     doubted_points, trusted_points = open_doubts, others
+                    doubted_actions = tuple(str(a) for a in doubt_actions)
                     believing = self._policy(
-                        classes, y_idx, d, tree, labelled, far, None, None, None
+                        classes, y_idx, d, tree, labelled, far, None, (), None, None
                     )
                 classes, y_idx = self._fit_classifier(estimator, Xs, Xd, labels)
         self.policy_ = self._policy(
-            classes, y_idx, d, tree, labelled, far, doubted_points, trusted_points, believing
+            classes,
+            y_idx,
+            d,
+            tree,
+            labelled,
+            far,
+            doubted_points,
+            doubted_actions,
+            trusted_points,
+            believing,
         )
         return self
 
@@ -1080,6 +1092,7 @@ class CBALearner(BaseEstimator):
         labelled: tuple[NearestIndex, NDArray[np.str_]],
         far: float,
         doubted: NDArray[np.float64] | None,
+        doubted_actions: tuple[str, ...],
         trusted: NDArray[np.float64] | None,
         believing: Policy | None,
     ) -> Policy:
@@ -1125,6 +1138,7 @@ class CBALearner(BaseEstimator):
             doubted=None if doubted is None else NearestIndex(doubted),
             trusted=None if trusted is None else NearestIndex(trusted),
             believing=believing,
+            doubted_actions=doubted_actions,
         )
 
     def _fit_classifier(

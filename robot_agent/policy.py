@@ -274,6 +274,7 @@ class Policy:
     doubted: NearestIndex | None = None
     trusted: NearestIndex | None = None
     believing: Policy | None = None
+    doubted_actions: tuple[str, ...] = ()  # the doubted labels, in ``doubted``'s order
 
     def decide(self, x: ArrayLike) -> Decision:
         """The policy's answer for state ``x`` (raw feature units, shape (d,))."""
@@ -340,6 +341,30 @@ class Policy:
             return False
         # its lower confidence alone is no reason: the doubted labels count as its errors
         return self.believing.decide(x).action != action
+
+    def doubted_near(self, x: ArrayLike) -> tuple[NDArray[np.float64], str] | None:
+        """The open doubted label nearest state ``x``, if one lies within the distance
+        threshold: what a ``doubted_label`` decision there is about.
+
+        Parameters
+        ----------
+        x : array-like of shape (n_features,)
+            A state in raw feature units.
+
+        Returns
+        -------
+        (state, action) or None
+            The doubted demonstration's state in distance units (raw state divided by
+            ``distance_scale``, as the learner computed it) and its label.
+        """
+        if self.doubted is None or not self.doubted_actions:
+            return None
+        xd = np.asarray(x, dtype=np.float64) / self.distance_scale
+        dist, idx = self.doubted.k_nearest(xd, 1)
+        if not len(idx) or dist[0] > self.distance_threshold:
+            return None
+        i = int(idx[0])
+        return self.doubted.points[i], self.doubted_actions[i]
 
     def neighbour_labels(self, x: ArrayLike, k: int) -> list[str]:
         """The actions of the ``k`` stored demonstrations nearest state ``x`` that lie

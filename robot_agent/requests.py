@@ -42,6 +42,7 @@ class OpenRequest:
     state: tuple[float, ...]  # the state it asks about
     episode: int = 0  # the episode it was opened in
     hovering: bool = False  # its nearest stored labels agree (is_hovering)
+    doubted: tuple[str, str] = ("", "")  # a doubted_label request: (demo id, its action)
 
 
 class RequestLifecycle:
@@ -82,11 +83,12 @@ class RequestLifecycle:
         *,
         episode: int = 0,
         hovering: bool = False,
+        doubted: tuple[str, str] = ("", ""),
     ) -> OpenRequest:
         self._seq += 1
         self.count += 1
         self.open_request = OpenRequest(
-            self._seq, now, decision, tuple(state.tolist()), episode, hovering
+            self._seq, now, decision, tuple(state.tolist()), episode, hovering, doubted
         )
         self._send(True, decision.reason.value, decision, state, now)
         return self.open_request
@@ -143,6 +145,7 @@ class RequestLifecycle:
             float(d.confidence),
             req.opened_at,
             req.hovering,
+            *req.doubted,
         )
         self._payload = encode(msg, self.rid, 0, now) if open_ else None
         self.out.send(self.keys.request(self.rid), msg)

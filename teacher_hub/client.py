@@ -137,6 +137,8 @@ class OfferDesk:
                 offer.proposed,
                 offer.confidence,
                 offer.opened_at,
+                doubted_demo=offer.doubted_demo,
+                doubted_action=offer.doubted_action,
             )
         )
 

@@ -300,6 +300,9 @@ class HubCore:
             return f"{len(body.features)} feature names but {len(body.state)} values"
         if body.features and body.features != self._state_names[rid]:
             return f"features {clip(str(list(body.features)), 120)} are not {rid}'s state"
+        actions = self.scenario.robot(rid).actions.names
+        if isinstance(body, Request) and body.doubted_action not in ("", *actions):
+            return f"doubted action {clip(body.doubted_action, 64)!r} is not one of {rid}'s"
         return ""
 
     def _on_clock(self, time: float, clock: Clock) -> None:
@@ -554,6 +557,8 @@ class HubCore:
             req.opened_at,
             expires,
             waiting,
+            req.doubted_demo,
+            req.doubted_action,
         )
         self.out.send(self.keys.offer(self.hub_id, seat.name), offer, reliable=True)
         self._record("offer", pending.robot_id, teacher=seat.name, request_id=req.request_id)

@@ -12,10 +12,11 @@ a wrong action instead, and if it sees the robot begin to carry that one out whi
 is free (``repairs``), it relabels it after ``notice_delay`` (plus a sampled correction
 time), as a person who notices a slip fixes it; a slip it did not see carried out is
 recalled when it sees the robot make that same wrong move where that same right one is
-due. When no request is pending it watches autonomous actions: a wrong one that
-finishes while it is free, or busy with that same robot, is corrected the same way (a
-robot's newest wrong decision, once per robot in the queue); mistakes made while it is
-busy with another robot go unnoticed.
+due, or when a request shows it as the label the robot doubts (``doubted_demo``).
+When no request is pending it watches autonomous actions: a wrong one that finishes
+while it is free, or busy with that same robot, is corrected the same way (a robot's
+newest wrong decision, once per robot in the queue); mistakes made while it is busy
+with another robot go unnoticed.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ class _Job:
     decision_id: int = 0
     action: str = ""
     demo_id: str = ""  # a relabel: the teacher's own wrong label
+    doubted_demo: str = ""  # a request about a stored label the robot doubts: that one
     # what a teacher that reads when it starts to look saw: truth and state, and when
     seen: tuple[dict, dict[str, float], float] | None = None
 
@@ -120,6 +122,8 @@ class ScriptedTeacher:
                 demo_id = hub.demonstrate(job.robot_id, job.request_id, action, seen_at, wrong)
                 if wrong and demo_id and self.spec.repairs and hub.can_repair:
                     self._remember_slip(job.robot_id, _Slip(demo_id, action, accepted[0]))
+                if job.doubted_demo and demo_id:
+                    self._recall_doubted(hub, job.robot_id, job.doubted_demo)
         elif job.kind == "relabel":
             if hub.teaching:
                 hub.relabel(job.robot_id, job.demo_id, job.action, repair=True)
@@ -176,6 +180,7 @@ class ScriptedTeacher:
             waiting = max(0, hub.queue_length - 1)
             slower = 1.0 + self.spec.queue_slowdown * waiting
             duration = self.spec.response_time.sample(self.rng) * slower
+            asked = hub.robots[req.robot_id].request
             self.job = _Job(
                 req.robot_id,
                 "request",
@@ -183,6 +188,9 @@ class ScriptedTeacher:
                 now + duration,
                 request_id=req.request_id,
                 opened_at=req.opened_at,
+                doubted_demo=asked.doubted_demo
+                if asked is not None and asked.request_id == req.request_id
+                else "",
             )
             if self._at_start:
                 self.job.seen = self._look_at_request(
@@ -262,6 +270,21 @@ class ScriptedTeacher:
                 slips.remove(slip)
                 self._notice(hub, _Mistake(robot_id, 0, right_action, hub.now, slip.demo_id))
                 return
+
+    def _recall_doubted(self, hub: HubCore, robot_id: str, demo_id: str) -> None:
+        """The request it just answered showed a label the robot doubts: if that is one of
+        the teacher's own remembered wrong labels, it relabels it, as a person shown a
+        slip of theirs fixes it."""
+        slip = self._last_slip.get(robot_id)
+        if slip is not None and slip.demo_id == demo_id:
+            del self._last_slip[robot_id]
+        else:
+            slips = self._slips.get(robot_id, deque())
+            slip = next((s for s in slips if s.demo_id == demo_id), None)
+            if slip is None:
+                return
+            slips.remove(slip)
+        self._notice(hub, _Mistake(robot_id, 0, slip.right_action, hub.now, slip.demo_id))
 
     def _notice(self, hub: HubCore, seen: _Mistake) -> bool:
         """A wrong action just seen: noticed unless the teacher is busy with another robot

@@ -811,6 +811,15 @@ class TeacherApp(App[dict]):
                     style="bold yellow",
                 ),
             )
+            if asked is not None and asked.request_id == req.request_id and asked.doubted_demo:
+                out.add_row(
+                    "doubts",
+                    Text(
+                        f"your label {asked.doubted_action} of {asked.doubted_demo}, stored "
+                        "near this state: if it was a slip, relabel it (d)",
+                        style="yellow",
+                    ),
+                )
         elif late is not None:
             out.add_row(
                 "request",

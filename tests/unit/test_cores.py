@@ -605,3 +605,45 @@ def test_corrections_stay_on_for_the_rest_of_the_episode_in_which_the_robots_lea
     assert evaluation.teaching
     evaluation.on_clock(120.0, 5)  # the first evaluation episode
     assert (evaluation.phase, evaluation.teaching) == (Phase.EVALUATING, False)
+
+
+def test_a_doubted_label_request_names_the_stored_demonstration_it_doubts(lone):
+    """A robot that doubts one of its stored labels asks about a state near it and names
+    that demonstration and its label (the teacher may relabel a slip); once that
+    demonstration is no longer stored, the request names none."""
+    from robot_agent.learner import CBALearner
+    from tests.fixtures.harness import SyncLearner
+
+    agent = lone.robots["A"].agent
+    wait_request(lone)
+    agent.withdraw_request()
+    d = len(agent.state)
+    grid = np.array([(a, b) for a in range(11) for b in range(11)], dtype=float)
+    rng = np.random.default_rng(1)
+    X = np.zeros((60, d))
+    X[:, :2] = grid[rng.choice(len(grid), 60, replace=False)]
+    y = ["Wait" if a < 5 else "SortRight" for a in X[:, 0]]
+    i = int(np.argmin(X[:, 0]))
+    y[i] = "SortRight"  # the slip, deep on the Wait side
+    agent.learner = SyncLearner(
+        lambda: CBALearner(
+            "svm", C=1000.0, min_label_probability=0.1, label_noise_share=None, random_state=0
+        )
+    )
+    agent.X, agent.y = list(X), list(y)
+    agent.demo_ids = [f"d{k}" for k in range(60)]
+    agent.learner.fit_now(X, y)
+    agent.state = X[i].copy()
+    decision = agent.learner.current.decide(agent.state)
+    assert decision.reason == "doubted_label"
+    agent._open_request(decision)
+    asked = sent(lone, "/A/request", Request)[-1]
+    assert (asked.reason, asked.doubted_demo, asked.doubted_action) == (
+        "doubted_label",
+        f"d{i}",
+        "SortRight",
+    )
+    agent.withdraw_request()
+    del agent.X[i], agent.y[i], agent.demo_ids[i]  # forgotten; the policy not yet refitted
+    agent._open_request(decision)
+    assert sent(lone, "/A/request", Request)[-1].doubted_demo == ""

@@ -934,6 +934,32 @@ def test_a_lone_wrong_label_is_doubted_and_asked_about_where_believing_it_would_
     assert all(doubting.decide(p).reason is not Reason.DOUBTED_LABEL for p in far)
 
 
+def test_a_doubted_label_decision_names_the_label_it_doubts() -> None:
+    """What a doubted_label request shows the teacher: the doubted demonstration's state
+    (in distance units, as the learner computed it) and its label; nothing far from it."""
+    X, y = _step_data(np.random.default_rng(1))
+    i = int(np.argmin(X[:, 0]))
+    wrong = list(y)
+    wrong[i] = "R"
+    doubting = CBALearner("svm", min_label_probability=0.1, **DOUBTING).fit(X, wrong)
+    policy = doubting.policy_
+    grid = [np.array([a, b], dtype=float) for a in range(11) for b in range(11)]
+    asked = [p for p in grid if doubting.decide(p).reason is Reason.DOUBTED_LABEL]
+    assert asked
+    for p in asked:
+        near = policy.doubted_near(p)
+        assert near is not None
+        point, action = near
+        assert action == "R" and (point == X[i] / policy.distance_scale).all()
+    far = [
+        p
+        for p in grid
+        if np.linalg.norm((p - X[i]) / doubting.distance_scale_) > doubting.distance_threshold_
+    ]
+    assert far and all(policy.doubted_near(p) is None for p in far)
+    assert CBALearner("svm", **DOUBTING).fit(X, wrong).policy_.doubted_near(X[i]) is None
+
+
 def believed_policy(learner: CBALearner) -> Policy:
     assert learner.policy_.believing is not None
     return learner.policy_.believing

@@ -22,6 +22,7 @@ def switch_off_lit(robot_id: str, truth: dict, state: dict) -> str:
 @dataclass
 class _View:
     state: dict[str, float]
+    request: Request | None = None  # the robot's open request, as it sent it
 
     def state_dict(self) -> dict[str, float]:
         return dict(self.state)
@@ -306,3 +307,32 @@ def test_a_slip_overtaken_by_another_before_the_robot_acts_is_still_recalled() -
     _until_idle(teacher, hub)
     assert hub.corrections == [("L1", 7, "SwitchOff")]
     assert hub.relabels == [("L1", "demo-1", "SwitchOff")]
+
+
+def _doubting_request(request_id: int, doubted_demo: str) -> Request:
+    return Request(
+        request_id, True, "doubted_label", ("brightness",), (0.9,), ("SwitchOff", "Wait"),
+        "SwitchOff", 0.9, 20.0, doubted_demo=doubted_demo, doubted_action="Wait",
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("named", ["demo-1", "demo-9"])
+def test_a_slip_a_doubted_label_request_shows_is_relabelled(named: str) -> None:
+    """L1 did not carry out the teacher's wrong label (demo-1); later it asks about a
+    state near it because it doubts that label, and the request names it. The teacher,
+    shown its own slip, relabels it; a doubted label that is not one of its slips
+    (demo-9) it leaves alone."""
+    spec = TeacherSpec(oracle="lamps:switch_off_lit", model="human", mistake_rate=1.0)
+    teacher, hub = _slip(spec)
+    teacher.on_taught_action(hub, "L1", "SwitchOff")  # its state had moved on
+    _until_idle(teacher, hub)
+    assert hub.relabels == []
+    hub.robots["L1"] = _View({"brightness": 0.9}, _doubting_request(5, named))
+    hub.truth["L1"], hub.truth_at["L1"] = {"lit": True}, hub.now
+    hub.request = PendingRequest("L1", 5, hub.now, hub.now, confidence=0.9)
+    _until_idle(teacher, hub)
+    assert len(hub.answers) == 2
+    if named == "demo-1":
+        assert hub.relabels == [("L1", "demo-1", "SwitchOff")] and teacher.repairs == 1
+    else:
+        assert hub.relabels == [] and teacher.repairs == 0
