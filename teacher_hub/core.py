@@ -300,9 +300,9 @@ class HubCore:
             return f"{len(body.features)} feature names but {len(body.state)} values"
         if body.features and body.features != self._state_names[rid]:
             return f"features {clip(str(list(body.features)), 120)} are not {rid}'s state"
-        actions = self.scenario.robot(rid).actions.names
-        if isinstance(body, Request) and body.doubted_action not in ("", *actions):
-            return f"doubted action {clip(body.doubted_action, 64)!r} is not one of {rid}'s"
+        doubted = body.doubted_action if isinstance(body, Request) else ""
+        if doubted and doubted not in self.scenario.robot(rid).actions.names:
+            return f"doubted action {clip(doubted, 64)!r} is not one of {rid}'s"
         return ""
 
     def _on_clock(self, time: float, clock: Clock) -> None:

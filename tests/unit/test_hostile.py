@@ -21,6 +21,7 @@ from protocol.messages import (
     Demonstration,
     GroundTruth,
     Observation,
+    Request,
     SharedUpdate,
     Status,
     encode,
@@ -69,6 +70,22 @@ def test_a_status_whose_lists_do_not_match_is_rejected_by_the_hub(session):
     hub.handle(keys.status("A"), encode(_status(("x", "y"), (1.0, 2.0)), "A", 2, 1.0))
     assert hub.rejections.count == before + 2
     assert hub.robots["A"].status is None or len(hub.robots["A"].status.state) == 3
+
+
+def test_a_request_doubting_an_action_the_robot_lacks_is_rejected_by_the_hub(session):
+    """A doubted-label request names the label it doubts: one of the robot's actions."""
+    hub, keys = session.hub, Keys(session.scenario.session)
+    names = session.scenario.state_names("A")
+    actions = session.scenario.robot("A").actions.names
+    before = hub.rejections.count
+    for k, doubted in enumerate(("Fly", actions[0])):
+        req = Request(
+            90 + k, True, "doubted_label", names, (1.0,) * len(names), actions,
+            actions[0], 0.9, 1.0, doubted_demo="hub-x-1", doubted_action=doubted,
+        )  # fmt: skip
+        hub.handle(keys.request("A"), encode(req, "A", 100 + k, 1.0))
+    assert hub.rejections.count == before + 1
+    assert hub.robots["A"].request is not None and hub.robots["A"].request.request_id == 91
 
 
 @pytest.mark.parametrize("value", [1e300, -1e300, 1e7, 256.0, -0.5])
