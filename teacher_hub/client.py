@@ -219,7 +219,7 @@ class OfferDesk:
     def relabel(self, robot_id: str, answer: str, action: str, repair: bool = False) -> str:
         """Replace the label of this teacher's answer ``answer`` (what ``demonstrate``
         returned); the hub refuses it, with the reason, once the answer is no longer among
-        this teacher's newest or the policy is evaluated. ``repair``: always, here."""
+        this teacher's newest. ``repair``: always, here."""
         reply = TeacherReply("relabel", robot_id, int(answer), 0, action)
         self.out.send(self.reply_key, reply, reliable=True)
         self.relabels += 1

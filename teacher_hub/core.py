@@ -639,8 +639,6 @@ class HubCore:
                 return f"decision {reply.decision_id} of {rid} is already corrected"
             return ""
         if reply.kind == "relabel":
-            if not self.teaching:
-                return f"the policy is no longer taught ({self.phase})"
             if (rid, reply.request_id) not in seat.answered_demos:
                 return f"request {reply.request_id} of {rid} is not one {seat.name} answered lately"
             return ""

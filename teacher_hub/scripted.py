@@ -124,10 +124,9 @@ class ScriptedTeacher:
                     self._remember_slip(job.robot_id, _Slip(demo_id, action, accepted[0]))
                 if job.doubted_demo and demo_id:
                     self._recall_doubted(hub, job.robot_id, job.doubted_demo)
-        elif job.kind == "relabel":
-            if hub.teaching:
-                hub.relabel(job.robot_id, job.demo_id, job.action, repair=True)
-                self.repairs += 1
+        elif job.kind == "relabel":  # in the evaluation too: requests there are answered
+            hub.relabel(job.robot_id, job.demo_id, job.action, repair=True)
+            self.repairs += 1
         elif hub.corrections_enabled:
             hub.correct(job.robot_id, job.decision_id, job.action)
         hub.publish_teacher_status()
@@ -198,8 +197,7 @@ class ScriptedTeacher:
                 )
         elif self.mistakes and self.mistakes[0].noticed_at <= now:
             m = self.mistakes.popleft()
-            if not hub.teaching:  # evaluated: the policy is left as it is
-                self.mistakes.clear()
+            if not m.demo_id and not hub.teaching:  # evaluated: actions are not corrected
                 return
             duration = self.spec.correction_time.sample(self.rng)
             self.job = _Job(
@@ -243,7 +241,7 @@ class ScriptedTeacher:
         it out, its state having moved on, or the teacher was busy with another robot) is
         remembered, to be recalled by the wrong move it teaches (on_autonomous_action)."""
         slip = self._last_slip.pop(robot_id, None)
-        if slip is None or not hub.teaching:
+        if slip is None:
             return
         seen = slip.action == action
         if not (

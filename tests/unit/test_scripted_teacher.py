@@ -211,9 +211,7 @@ def test_a_wrong_label_the_robot_carries_out_is_relabelled_once_noticed() -> Non
     assert teacher.repairs == 1 and hub.corrections == []
 
 
-@pytest.mark.parametrize(
-    "what", ["not carried out", "busy with another robot", "repairs off", "evaluating"]
-)
+@pytest.mark.parametrize("what", ["not carried out", "busy with another robot", "repairs off"])
 def test_a_wrong_label_goes_unrepaired_when_nobody_sees_it_carried_out(what: str) -> None:
     spec = TeacherSpec(
         oracle="lamps:switch_off_lit",
@@ -226,11 +224,25 @@ def test_a_wrong_label_goes_unrepaired_when_nobody_sees_it_carried_out(what: str
         teacher.on_taught_action(hub, "L1", "SwitchOff")
     if what == "busy with another robot":
         _serve_another_robot(teacher, hub)
-    if what == "evaluating":
-        hub.teaching = False
     teacher.on_taught_action(hub, "L1", "Wait")
     _until_idle(teacher, hub)
     assert hub.relabels == [] and teacher.repairs == 0
+
+
+def test_a_slip_carried_out_in_the_evaluation_episodes_is_relabelled_not_a_wrong_action() -> None:
+    """Requests are still answered in the evaluation episodes, so a slip can be made
+    there: the teacher who sees it carried out relabels it (a Task 2 comm trial scored
+    91.1 % on one such slip, acted on 8 more times); a wrong autonomous action there is
+    not corrected."""
+    spec = TeacherSpec(oracle="lamps:switch_off_lit", model="human", mistake_rate=1.0)
+    teacher, hub = _slip(spec)
+    hub.teaching = False  # the slip's request came in the evaluation
+    teacher.on_taught_action(hub, "L1", "Wait")
+    _until_idle(teacher, hub)
+    assert hub.relabels == [("L1", "demo-1", "SwitchOff")] and teacher.repairs == 1
+    teacher.on_autonomous_action(hub, "L1", 7, "Wait", "SwitchOff")
+    _until_idle(teacher, hub)
+    assert hub.corrections == []
 
 
 def test_a_teacher_correcting_a_robot_sees_it_err_again_but_not_another() -> None:
