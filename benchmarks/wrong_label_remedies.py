@@ -31,10 +31,10 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 from scipy.special import expit
-from sklearn.svm import SVC
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -48,8 +48,8 @@ from robot_agent.node import RobotConfig, make_learner_factory
 SHIPPED = {
     "contradicted_labels": learner_module.contradicted_labels,
     "boundary_thresholds": learner_module.boundary_thresholds,
-    "platt_sigmoid": learner_module.platt_sigmoid,
-    "SVC": learner_module.SVC,
+    "platt_sigmoids": learner_module.platt_sigmoids,
+    "_RBFMachine": learner_module._RBFMachine,
 }
 
 
@@ -121,11 +121,12 @@ def _weighted_platt(f, positive, w, start):
     return a, b
 
 
-def contaminated_platt(eps: float) -> Callable[..., tuple[float, float]]:
-    """Platt's sigmoid under a contaminated likelihood, (1 - eps) sigmoid + eps / 2
-    (Copas, 1988), by EM: a confidently wrong point weighs little in the slope."""
+def contaminated_platt(eps: float) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
+    """Platt's sigmoids (``platt_sigmoids``: one per row of decision values) under a
+    contaminated likelihood, (1 - eps) sigmoid + eps / 2 (Copas, 1988), by EM: a
+    confidently wrong point weighs little in the slope."""
 
-    def fit(f, positive, max_iter=100):
+    def one(f, positive):
         n_pos = int(positive.sum())
         a, b = _weighted_platt(
             f, positive, np.ones(len(f)), (0.0, math.log((len(f) - n_pos + 1.0) / (n_pos + 1.0)))
@@ -137,20 +138,26 @@ def contaminated_platt(eps: float) -> Callable[..., tuple[float, float]]:
             a, b = _weighted_platt(f, positive, w, (a, b))
         return a, b
 
+    def fit(f, positive, valid, max_iter=100):
+        ab = [one(f[r][valid[r]], positive[r][valid[r]]) for r in range(len(f))]
+        return np.array([a for a, _ in ab]), np.array([b for _, b in ab])
+
     return fit
 
 
-class _WeightedSVC(SVC):
-    """An SVC whose fit weighs the rows listed in ``weights`` (keyed by row and class)."""
+class _WeightedMachine(learner_module._RBFMachine):
+    """The learner's SVM, whose fit weighs the rows listed in ``weights`` (keyed by row
+    and class)."""
 
-    weights: dict[tuple[bytes, int], float] = {}
+    weights: ClassVar[dict[tuple[bytes, int], float]] = {}
 
-    def fit(self, X, y, sample_weight=None):
-        if self.weights:
+    @classmethod
+    def fit(cls, X, y_idx, C, gamma, sample_weight=None):
+        if cls.weights:
             sample_weight = np.array(
-                [self.weights.get((X[i].tobytes(), int(y[i])), 1.0) for i in range(len(y))]
+                [cls.weights.get((X[i].tobytes(), int(y_idx[i])), 1.0) for i in range(len(y_idx))]
             )
-        return super().fit(X, y, sample_weight=sample_weight)
+        return super().fit(X, y_idx, C, gamma, sample_weight)
 
 
 def _contradicted(model, y: list[str], least: float) -> np.ndarray:
@@ -216,14 +223,14 @@ def downweight_contradicted(weight: float) -> Callable:
         if not len(rows):
             return model
         scaled = (X[rows] - model.mean_) / model.scale_  # the rows the SVC sees
-        _WeightedSVC.weights = {
+        _WeightedMachine.weights = {
             (row.tobytes(), int(c)): weight for row, c in zip(scaled, y_idx, strict=True)
         }
         try:
-            with substituted(SVC=_WeightedSVC):
+            with substituted(_RBFMachine=_WeightedMachine):
                 return make().fit(X, y)
         finally:
-            _WeightedSVC.weights = {}
+            _WeightedMachine.weights = {}
 
     return fit
 
@@ -252,7 +259,7 @@ REMEDIES: dict[str, Callable] = {
     "a boundary's lone error sets no threshold": _with(
         boundary_thresholds=thresholds_ignoring_lone_errors
     ),
-    "contaminated Platt sigmoid, eps 0.1": _with(platt_sigmoid=contaminated_platt(0.1)),
+    "contaminated Platt sigmoid, eps 0.1": _with(platt_sigmoids=contaminated_platt(0.1)),
     "exclude labels the out-of-fold classifier contradicts at >= 0.7": exclude_contradicted(0.7),
     "down-weight (0.1) labels the out-of-fold classifier contradicts": downweight_contradicted(0.1),
     **{

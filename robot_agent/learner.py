@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from functools import partial
+from dataclasses import dataclass
+from functools import lru_cache, partial
 from numbers import Integral, Real
 from typing import Any
 
@@ -20,7 +21,10 @@ from scipy.spatial import cKDTree
 from scipy.special import expit, logsumexp
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
 from sklearn.model_selection import StratifiedKFold
-from sklearn.svm import SVC
+from sklearn.svm import (
+    SVC,
+    _libsvm,  # type: ignore[attr-defined]
+)
 from sklearn.utils import check_random_state
 
 from protocol.errors import ConfigError, LearnerError, NotFittedError
@@ -51,53 +55,94 @@ __all__ = [
     "boundary_thresholds",
     "build_distance_index",
     "platt_sigmoid",
+    "platt_sigmoids",
 ]
 
 
-def _platt_loss(f: NDArray[np.float64], t: NDArray[np.float64], a: float, b: float) -> float:
-    z = a * f + b  # cross-entropy of targets t against 1 / (1 + exp(z)), overflow-free
-    return float(np.sum(np.where(z >= 0, t * z, (t - 1) * z) + np.log1p(np.exp(-np.abs(z)))))
+def _platt_loss(
+    f: NDArray[np.float64], t: NDArray[np.float64], valid: NDArray[np.bool_], a: Any, b: Any
+) -> NDArray[np.float64]:
+    """Per row, the cross-entropy of targets t against 1 / (1 + exp(a f + b)) over its
+    valid entries, overflow-free."""
+    z = a[:, None] * f + b[:, None]
+    loss = np.where(z >= 0, t * z, (t - 1) * z) + np.log1p(np.exp(-np.abs(z)))
+    return np.where(valid, loss, 0.0).sum(axis=1)
+
+
+def platt_sigmoids(
+    f: NDArray[np.float64],
+    positive: NDArray[np.bool_],
+    valid: NDArray[np.bool_],
+    max_iter: int = 100,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Platt's sigmoid P(positive | f) = 1 / (1 + exp(a f + b)) for each row of decision
+    values ``f`` (its ``valid`` entries; rows padded to one length), all rows at once.
+
+    Newton's method with a backtracking line search on Platt's prior-corrected targets,
+    (n+ + 1)/(n+ + 2) and 1/(n- + 2) (Lin, Lin and Weng, 2007; libsvm's own fit): a few
+    O(n) steps, where scikit-learn's L-BFGS fit of the same loss took most of a re-learn.
+    Each row stops on its own (gradient under 1e-5, or no step of at least 1e-10 lowers
+    its loss); a re-learn fits one sigmoid per pair of actions, and one numpy pass over
+    all of them costs what one pass over one did.
+
+    Returns
+    -------
+    a, b : ndarray of shape (n_rows,)
+        Slopes and offsets, in scikit-learn's convention (``expit(-(a * f + b))``).
+    """
+    f = np.where(valid, f, 0.0)
+    n_pos = (positive & valid).sum(axis=1)
+    n_neg = valid.sum(axis=1) - n_pos
+    t = np.where(positive, ((n_pos + 1.0) / (n_pos + 2.0))[:, None], (1.0 / (n_neg + 2.0))[:, None])
+    a = np.zeros(len(f))
+    b = np.log((n_neg + 1.0) / (n_pos + 1.0))
+    loss = _platt_loss(f, t, valid, a, b)
+    active = np.ones(len(f), dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore"):  # rows already stopped
+        for _ in range(max_iter):
+            p = expit(-(a[:, None] * f + b[:, None]))
+            w = np.where(valid, p * (1.0 - p), 0.0)
+            h11, h22, h21 = (
+                1e-12 + (f * f * w).sum(axis=1),
+                1e-12 + w.sum(axis=1),
+                (f * w).sum(axis=1),
+            )
+            residual = np.where(valid, t - p, 0.0)
+            g1, g2 = (f * residual).sum(axis=1), residual.sum(axis=1)
+            active &= (np.abs(g1) >= 1e-5) | (np.abs(g2) >= 1e-5)
+            if not active.any():
+                break
+            det = h11 * h22 - h21 * h21
+            da, db = -(h22 * g1 - h21 * g2) / det, -(-h21 * g1 + h11 * g2) / det
+            slope = g1 * da + g2 * db
+            step = np.ones(len(f))
+            searching = active.copy()
+            while searching.any():
+                trial = _platt_loss(f, t, valid, a + step * da, b + step * db)
+                better = searching & (trial < loss + 1e-4 * step * slope)
+                a = np.where(better, a + step * da, a)
+                b = np.where(better, b + step * db, b)
+                loss = np.where(better, trial, loss)
+                searching &= ~better
+                step = np.where(searching, step / 2.0, step)
+                spent = searching & (step < 1e-10)  # at the optimum to rounding
+                active &= ~spent
+                searching &= ~spent
+    return a, b
 
 
 def platt_sigmoid(
     f: NDArray[np.float64], positive: NDArray[np.bool_], max_iter: int = 100
 ) -> tuple[float, float]:
-    """Platt's sigmoid P(positive | f) = 1 / (1 + exp(a f + b)) for decision values f.
-
-    Newton's method with a backtracking line search on Platt's prior-corrected targets,
-    (n+ + 1)/(n+ + 2) and 1/(n- + 2) (Lin, Lin and Weng, 2007; libsvm's own fit): a few
-    O(n) steps, where scikit-learn's L-BFGS fit of the same loss took most of a re-learn.
+    """Platt's sigmoid for one set of decision values (:func:`platt_sigmoids`).
 
     Returns
     -------
     a, b : float
         Slope and offset, in scikit-learn's convention (``expit(-(a * f + b))``).
     """
-    n_pos = int(positive.sum())
-    n_neg = len(f) - n_pos
-    t = np.where(positive, (n_pos + 1.0) / (n_pos + 2.0), 1.0 / (n_neg + 2.0))
-    a, b = 0.0, math.log((n_neg + 1.0) / (n_pos + 1.0))
-    loss = _platt_loss(f, t, a, b)
-    for _ in range(max_iter):
-        p = expit(-(a * f + b))
-        w = p * (1.0 - p)
-        h11, h22, h21 = 1e-12 + (f * f * w).sum(), 1e-12 + w.sum(), (f * w).sum()
-        g1, g2 = (f * (t - p)).sum(), (t - p).sum()
-        if abs(g1) < 1e-5 and abs(g2) < 1e-5:
-            break
-        det = h11 * h22 - h21 * h21
-        da, db = -(h22 * g1 - h21 * g2) / det, -(-h21 * g1 + h11 * g2) / det
-        slope = g1 * da + g2 * db
-        step = 1.0
-        while step >= 1e-10:
-            trial = _platt_loss(f, t, a + step * da, b + step * db)
-            if trial < loss + 1e-4 * step * slope:
-                a, b, loss = a + step * da, b + step * db, trial
-                break
-            step /= 2.0
-        else:
-            break  # no step decreases the loss: at the optimum to rounding
-    return a, b
+    a, b = platt_sigmoids(f[None, :], positive[None, :], np.ones((1, len(f)), dtype=bool), max_iter)
+    return float(a[0]), float(b[0])
 
 
 def _stratified_folds(
@@ -117,17 +162,87 @@ def _stratified_folds(
     return folds
 
 
+@lru_cache(maxsize=64)
 def _pairs(n_classes: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """The classes of each one-vs-one pair, in libsvm's order (0,1), (0,2), ..., (1,2), ..."""
-    first, second = np.triu_indices(n_classes, k=1)
-    return first.astype(np.intp), second.astype(np.intp)
+    """The classes of each one-vs-one pair, in libsvm's order (0,1), (0,2), ..., (1,2), ...
+    (cached, read-only: a re-learn asks for them a dozen times)."""
+    first, second = (a.astype(np.intp) for a in np.triu_indices(n_classes, k=1))
+    first.flags.writeable = second.flags.writeable = False
+    return first, second
 
 
-def _one_vs_one(svc: SVC, X: NDArray[np.float64]) -> NDArray[np.float64]:
-    """One-vs-one decision values, (n, pairs), positive for the pair's first class (as
-    libsvm's own; scikit-learn flips the sign of a binary SVC's)."""
-    dec = svc.decision_function(X)
-    return -dec.reshape(-1, 1) if len(svc.classes_) == 2 else dec
+@dataclass(frozen=True)
+class _RBFMachine:
+    """An RBF C-SVC as libsvm returns it: one-vs-one, coefficients and intercepts in
+    libsvm's signs (a pair's decision value is positive for its first class).
+
+    Fitted and evaluated by the same libsvm calls, with the same arguments, as
+    ``SVC(C=C, gamma=gamma).fit`` and ``decision_function`` (tested equal), without
+    scikit-learn's per-call validation of data :class:`CBALearner` has already checked:
+    at a hundred demonstrations that validation was four fifths of an SVC fit, and a
+    re-learn fits one per calibration fold and one on all data.
+    """
+
+    support: NDArray[np.int32]
+    support_vectors: NDArray[np.float64]
+    n_support: NDArray[np.int32]
+    dual_coef: NDArray[np.float64]
+    intercept: NDArray[np.float64]
+    gamma: float
+
+    @classmethod
+    def fit(
+        cls,
+        X: NDArray[np.float64],
+        y_idx: NDArray[np.intp],
+        C: float,
+        gamma: str | float,
+        sample_weight: NDArray[np.float64] | None = None,
+    ) -> tuple[_RBFMachine, NDArray[np.intp]]:
+        """The machine fitted on ``X`` and class indices ``y_idx`` (each point's C scaled
+        by its ``sample_weight``, as SVC's), and the classes present (the machine's class
+        i is ``present[i]``)."""
+        present, y = np.unique(y_idx, return_inverse=True)
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        if gamma == "scale":  # SVC's, on this data
+            var = X.var()
+            g = 1.0 / (X.shape[1] * var) if var != 0 else 1.0
+        elif gamma == "auto":
+            g = 1.0 / X.shape[1]
+        else:
+            g = float(gamma)
+        _libsvm.set_verbosity_wrap(0)  # as SVC(verbose=False) sets it before each fit
+        support, sv, n_sv, coef, intercept, _, _, _, _ = _libsvm.fit(
+            X,
+            y.astype(np.float64),
+            svm_type=0,
+            sample_weight=np.empty(0) if sample_weight is None else sample_weight.astype(float),
+            class_weight=np.ones(len(present)),
+            kernel="rbf",
+            C=float(C),
+            gamma=g,
+            cache_size=200.0,
+            tol=1e-3,
+            random_seed=0,
+        )
+        return cls(support, sv, n_sv, coef, intercept, g), present
+
+    def one_vs_one(self, X: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Decision values, (n, pairs), pairs in libsvm's order (:func:`_pairs`)."""
+        return _libsvm.decision_function(
+            np.ascontiguousarray(X, dtype=np.float64),
+            self.support,
+            self.support_vectors,
+            self.n_support,
+            self.dual_coef,
+            self.intercept,
+            np.empty(0),
+            np.empty(0),
+            svm_type=0,
+            kernel="rbf",
+            gamma=self.gamma,
+            cache_size=200.0,
+        ).reshape(len(X), -1)
 
 
 class _CalibratedRBF(ClassifierMixin, BaseEstimator):
@@ -168,9 +283,6 @@ class CalibratedSVC(_CalibratedRBF):
     (docs/learner.md): with many actions the latter seldom exceed 0.9.
     """
 
-    def _svc(self) -> SVC:
-        return SVC(C=self.C, gamma=self.gamma, decision_function_shape="ovo")
-
     def fit(self, X: ArrayLike, y: ArrayLike) -> CalibratedSVC:
         """Fit the SVC, its pairwise sigmoids and ``oof_proba_`` (needs two classes)."""
         X = np.asarray(X, dtype=np.float64)
@@ -179,9 +291,7 @@ class CalibratedSVC(_CalibratedRBF):
         k, n = len(self.classes_), len(y)
         first, second = _pairs(k)
         pair_of = {(int(i), int(j)): p for p, (i, j) in enumerate(zip(first, second, strict=True))}
-        # fitted on class indices: the same model as on the labels, without the cost of
-        # validating string targets in every fit
-        self.svc_ = self._svc().fit(X, y_idx)
+        self.svm_, _ = _RBFMachine.fit(X, y_idx, self.C, self.gamma)
         n_splits = min(self.cv, n)
         folds = _stratified_folds(y_idx, k, n_splits, check_random_state(self.random_state))
         fold_parts = [
@@ -190,22 +300,29 @@ class CalibratedSVC(_CalibratedRBF):
         if all(len(present) == k for _, present in fold_parts):
             decision = np.empty((n, len(first)))  # every value is replaced out of fold
         else:
-            decision = _one_vs_one(self.svc_, X)  # in-sample where a pair is missing
+            decision = self.svm_.one_vs_one(X)  # in-sample where a pair is missing
         for f, (test, present) in enumerate(fold_parts):
             if len(present) < 2 or len(test) == 0:
                 continue
-            model = self._svc().fit(X[folds != f], y_idx[folds != f])
             local_first, local_second = _pairs(len(present))
             cols = [
                 pair_of[(int(present[i]), int(present[j]))]
                 for i, j in zip(local_first, local_second, strict=True)
             ]
-            decision[np.ix_(test, cols)] = _one_vs_one(model, X[test])
-        self.slope_ = np.empty(len(first))
-        self.offset_ = np.empty(len(first))
+            model, _ = _RBFMachine.fit(X[folds != f], y_idx[folds != f], self.C, self.gamma)
+            decision[np.ix_(test, cols)] = model.one_vs_one(X[test])
+        # one sigmoid per pair, on its two actions' points, padded to one length
+        members = [np.flatnonzero(y_idx == c) for c in range(k)]
+        width = max(len(members[i]) + len(members[j]) for i, j in zip(first, second, strict=True))
+        rows = np.zeros((len(first), width), dtype=np.intp)
+        valid = np.zeros((len(first), width), dtype=bool)
         for p, (i, j) in enumerate(zip(first, second, strict=True)):
-            rows = (y_idx == i) | (y_idx == j)
-            self.slope_[p], self.offset_[p] = platt_sigmoid(decision[rows, p], y_idx[rows] == i)
+            both = np.concatenate([members[i], members[j]])
+            rows[p, : len(both)], valid[p, : len(both)] = both, True
+        values = decision[rows, np.arange(len(first))[:, None]]
+        self.slope_, self.offset_ = platt_sigmoids(
+            values, valid & (y_idx[rows] == first[:, None]), valid
+        )
         self.oof_folds_ = folds
         self.oof_proba_ = np.zeros((n, k))
         for test, present in fold_parts:
@@ -240,7 +357,7 @@ class CalibratedSVC(_CalibratedRBF):
 
     def predict_proba(self, X: ArrayLike) -> NDArray[np.float64]:
         """Coupled class probabilities, columns in ``classes_`` order."""
-        return self._coupled(_one_vs_one(self.svc_, np.asarray(X, dtype=np.float64)))
+        return self._coupled(self.svm_.one_vs_one(np.asarray(X, dtype=np.float64)))
 
 
 class OneVsRestSVC(_CalibratedRBF):
@@ -359,20 +476,18 @@ def _svm_fast_proba(clf: CalibratedSVC) -> Proba:
     Re-derives libsvm's one-vs-one RBF decision values, the pairwise sigmoids and their
     coupling; equal to ``predict_proba`` up to float rounding (tested).
     """
-    svc = clf.svc_
-    sv = np.ascontiguousarray(svc.support_vectors_)
-    gamma = float(svc._gamma)
-    n_classes = len(svc.classes_)
+    svm = clf.svm_
+    sv = np.ascontiguousarray(svm.support_vectors)
+    gamma = svm.gamma
+    n_classes = len(clf.classes_)
     first, second = _pairs(n_classes)
     # W[p] holds, for pair p = (i, j), the coefficients of class i's and class j's SVs.
-    starts = np.concatenate([[0], np.cumsum(svc.n_support_)])
+    starts = np.concatenate([[0], np.cumsum(svm.n_support)])
     W = np.zeros((len(first), len(sv)))
     for p, (i, j) in enumerate(zip(first, second, strict=True)):
-        W[p, starts[i] : starts[i + 1]] = svc.dual_coef_[j - 1, starts[i] : starts[i + 1]]
-        W[p, starts[j] : starts[j + 1]] = svc.dual_coef_[i, starts[j] : starts[j + 1]]
-    intercept = svc.intercept_.copy()
-    if n_classes == 2:  # scikit-learn stores a binary SVC's signs flipped (_one_vs_one)
-        W, intercept = -W, -intercept
+        W[p, starts[i] : starts[i + 1]] = svm.dual_coef[j - 1, starts[i] : starts[i + 1]]
+        W[p, starts[j] : starts[j + 1]] = svm.dual_coef[i, starts[j] : starts[j + 1]]
+    intercept = svm.intercept.copy()
     return partial(
         _svm_coupled,
         sv,
@@ -500,18 +615,24 @@ def contradicted_labels(
     n = len(y_idx)
     if n <= min_neighbours:
         return np.zeros(n, dtype=bool)
-    trees = [cKDTree(points[y_idx == c]) for c in range(int(y_idx.max()) + 1)]
+    k = int(y_idx.max()) + 1
 
-    def by_action(r: float) -> NDArray[np.intp]:
-        """Per point, how many *other* demonstrations of each action lie within r."""
-        counts = np.column_stack(
-            [t.query_ball_point(points, r=r, return_length=True) for t in trees]
-        )
-        counts[np.arange(n), y_idx] -= 1
-        return counts
+    def per_action(of: NDArray[np.intp], other: NDArray[np.intp]) -> NDArray[np.intp]:
+        """(n, k): for each point in ``of``, one count for the action of its ``other``."""
+        return np.bincount(of * k + y_idx[other], minlength=n * k).reshape(n, k)
 
-    repeats = by_action(1e-12)
-    around = by_action(max(radius, 1e-12))
+    # exact repeats: the demonstrations of each distinct state, less the point itself
+    _, group = np.unique(points, axis=0, return_inverse=True)
+    group = group.ravel()
+    by_state = np.bincount(group * k + y_idx, minlength=(group.max() + 1) * k).reshape(-1, k)
+    repeats = by_state[group]
+    repeats[np.arange(n), y_idx] -= 1
+    # every other demonstration within radius: each pair (i < j) counts for both
+    if radius > 0:
+        pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+        around = per_action(pairs[:, 0], pairs[:, 1]) + per_action(pairs[:, 1], pairs[:, 0])
+    else:
+        around = repeats
     judged = np.where((repeats.sum(axis=1) >= min_neighbours)[:, None], repeats, around)
     total = judged.sum(axis=1)
     top = judged.argmax(axis=1)  # the first of tied actions, as bincount's argmax

@@ -26,6 +26,7 @@ from robot_agent.learner import (
     Decision,
     OneVsRestSVC,
     Reason,
+    _RBFMachine,
     boundary_thresholds,
     build_distance_index,
     contradicted_labels,
@@ -446,6 +447,44 @@ def test_a_rare_right_label_among_similar_states_is_not_label_noise() -> None:
     assert all(sum(y[j] == "SortRight" for j in row) >= 4 for row in nearest)
 
 
+def _contradicted_by_brute_force(
+    X: NDArray[np.float64], idx: NDArray[np.intp], radius: float, share: float, least: int
+) -> NDArray[np.bool_]:
+    """contradicted_labels' rule read straight off its docstring, from all distances."""
+    dist = np.linalg.norm(X[:, None, :] - X[None, :, :], axis=2)
+    np.fill_diagonal(dist, np.inf)
+    out = np.zeros(len(X), dtype=bool)
+    for i in range(len(X)):
+        repeats = np.flatnonzero(dist[i] == 0)
+        near = repeats if len(repeats) >= least else np.flatnonzero(dist[i] <= radius)
+        if len(near) < least:
+            continue
+        counts = np.bincount(idx[near], minlength=idx.max() + 1)
+        top = counts.argmax()
+        out[i] = top != idx[i] and counts[top] >= share * len(near)
+    return out
+
+
+@SLOW
+@given(
+    seed=st.integers(0, 2**16),
+    n=st.integers(0, 60),
+    radius=st.sampled_from([0.0, 0.3, 1.0, 5.0]),
+)
+def test_contradicted_labels_follow_their_rule_on_any_data(
+    seed: int, n: int, radius: float
+) -> None:
+    """Against every pairwise distance: a coarse grid (so states repeat exactly) with
+    random labels, the rule's repeats, its radius and its consensus."""
+    rng = np.random.default_rng(seed)
+    X = rng.integers(0, 3, (n, 2)).astype(float) * 0.5
+    idx = rng.integers(0, 3, n)
+    if n and rng.random() < 0.5:
+        idx[rng.random(n) < 0.8] = 0  # mostly one action: consensus somewhere
+    expected = _contradicted_by_brute_force(X, idx, radius, 0.8, 5) if n > 5 else np.zeros(n, bool)
+    np.testing.assert_array_equal(contradicted_labels(X, idx, radius, 0.8, 5), expected)
+
+
 def test_a_state_shown_with_two_actions_alike_still_asks() -> None:
     """Not noise: a state labelled both ways about equally is a real boundary (the
     papers' duplicate-state case), and the robot keeps asking there."""
@@ -801,8 +840,31 @@ def test_coupling_libsvms_own_sigmoids_gives_svc_probability_true(n_classes: int
         warnings.simplefilter("ignore", FutureWarning)  # probability=True is deprecated
         libsvm = SVC(probability=True, decision_function_shape="ovo", random_state=0).fit(X, y)
         ours = CalibratedSVC(random_state=0).fit(X, y)
-        ours.svc_, ours.slope_, ours.offset_ = libsvm, libsvm.probA_, libsvm.probB_
+        ours.slope_, ours.offset_ = libsvm.probA_, libsvm.probB_  # the same machine as ours
     np.testing.assert_allclose(ours.predict_proba(X), libsvm.predict_proba(X), atol=0.01)
+
+
+@pytest.mark.parametrize("n_classes", [2, 3, 6])
+@pytest.mark.parametrize("gamma", ["scale", "auto", 0.7])
+def test_the_machine_fitted_through_libsvm_is_the_svc_scikit_learn_fits(
+    n_classes: int, gamma: str | float
+) -> None:
+    """The re-learn calls libsvm directly; its decision values are SVC's, to the bit, on
+    class indices that skip one (a calibration fold without an action)."""
+    from sklearn.svm import SVC
+
+    rng = np.random.default_rng(n_classes)
+    X = rng.normal(size=(150, 4)) * [1.0, 10.0, 100.0, 0.1]
+    y = rng.integers(0, n_classes + 1, 150)
+    y = y[y != 1] if n_classes > 2 else np.minimum(y, 1)
+    X = X[: len(y)]
+    machine, present = _RBFMachine.fit(X, y, 1000.0, gamma)
+    svc = SVC(C=1000.0, gamma=gamma, decision_function_shape="ovo").fit(X, y)
+    np.testing.assert_array_equal(present, svc.classes_)
+    expected = svc.decision_function(X)
+    if len(present) == 2:  # scikit-learn flips a binary SVC's sign; libsvm's is kept
+        expected = -expected.reshape(-1, 1)
+    np.testing.assert_array_equal(machine.one_vs_one(X), expected)
 
 
 def test_out_of_fold_probabilities_come_from_svcs_that_never_saw_the_point() -> None:
