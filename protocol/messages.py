@@ -42,8 +42,9 @@ from protocol.validation import JSON, Invalid, Limits, check
 # whether the robot's stored labels around its state agree (hovering). 6: teachers attach
 # to the hub over the network (Offer, OfferClosed, TeacherReply). 7: an attached teacher
 # relabels its own answer (TeacherReply kind "relabel"). 8: a doubted-label request names
-# the stored demonstration it doubts (Request and Offer ``doubted_demo``, ``doubted_action``)
-PROTOCOL_VERSION = 8
+# the stored demonstration it doubts (Request and Offer ``doubted_demo``, ``doubted_action``).
+# 9: an offer names the teacher's own answer that stored the doubted label (``doubted_answer``)
+PROTOCOL_VERSION = 9
 MAX_PAYLOAD_BYTES = 1 << 20
 MAX_STR = 256
 MAX_ITEMS = 4096
@@ -742,8 +743,10 @@ class Offer(Message):
     """Hub → one attached teacher: a robot's open request, offered to this teacher alone
     until it answers, passes, leaves or lets ``expires_at`` (sim time) pass.
 
-    The request's own fields as the robot sent them (Request), and ``queue``: how many
-    other requests wait for a teacher now."""
+    The request's own fields as the robot sent them (Request), ``queue``: how many
+    other requests wait for a teacher now, and ``doubted_answer``: when the doubted label
+    was this teacher's own answer (one of its newest, those a "relabel" may name), that
+    answer's request id, else -1, so that the teacher can relabel its own slip."""
 
     TYPE: ClassVar[str] = "offer"
     robot_id: Str
@@ -759,6 +762,7 @@ class Offer(Message):
     queue: int
     doubted_demo: Str = ""
     doubted_action: Str = ""
+    doubted_answer: int = -1
 
 
 class OfferClosed(Message):

@@ -142,6 +142,15 @@ class OfferDesk:
             )
         )
 
+    def doubted_answer(self, robot_id: str, request_id: int) -> str:
+        """What this teacher knows its answers by (the request id it answered, as
+        :meth:`demonstrate` returns it) for the label the offered request doubts, when
+        the hub says that label was this teacher's own answer ("" otherwise)."""
+        offer = self.offers.get(robot_id)
+        if offer is None or offer.request_id != request_id or offer.doubted_answer < 0:
+            return ""
+        return str(offer.doubted_answer)
+
     def closed(self, msg: OfferClosed) -> bool:
         """The offer ended; True if it was the one held (the teacher stops working on it)."""
         self.outcomes[msg.outcome] = self.outcomes.get(msg.outcome, 0) + 1

@@ -559,6 +559,7 @@ class HubCore:
             waiting,
             req.doubted_demo,
             req.doubted_action,
+            seat.answer_that_stored(pending.robot_id, req.doubted_demo),
         )
         self.out.send(self.keys.offer(self.hub_id, seat.name), offer, reliable=True)
         self._record("offer", pending.robot_id, teacher=seat.name, request_id=req.request_id)
@@ -773,6 +774,14 @@ class HubCore:
 
     #: the hub's own teacher may relabel stored demonstrations (an attached one its answers)
     can_repair = True
+
+    def doubted_answer(self, robot_id: str, request_id: int) -> str:
+        """What the hub's own teacher knows its answers by (the demonstration id) for the
+        label that robot's open request ``request_id`` doubts ("" if none)."""
+        asked = self.robots[robot_id].request
+        if asked is None or asked.request_id != request_id:
+            return ""
+        return asked.doubted_demo
 
     # -- telemetry and summary --------------------------------------------------------------
     def elapsed(self) -> float:

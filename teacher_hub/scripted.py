@@ -12,7 +12,8 @@ a wrong action instead, and if it sees the robot begin to carry that one out whi
 is free (``repairs``), it relabels it after ``notice_delay`` (plus a sampled correction
 time), as a person who notices a slip fixes it; a slip it did not see carried out is
 recalled when it sees the robot make that same wrong move where that same right one is
-due, or when a request shows it as the label the robot doubts (``doubted_demo``).
+due, or when a request shows it as the label the robot doubts (the request's
+``doubted_demo``; attached over the network, the offer's ``doubted_answer``).
 When no request is pending it watches autonomous actions: a wrong one that finishes
 while it is free, or busy with that same robot, is corrected the same way (a robot's
 newest wrong decision, once per robot in the queue); mistakes made while it is busy
@@ -50,7 +51,7 @@ class _Job:
     decision_id: int = 0
     action: str = ""
     demo_id: str = ""  # a relabel: the teacher's own wrong label
-    doubted_demo: str = ""  # a request about a stored label the robot doubts: that one
+    doubted_answer: str = ""  # a request about a stored label the robot doubts: that one
     # what a teacher that reads when it starts to look saw: truth and state, and when
     seen: tuple[dict, dict[str, float], float] | None = None
 
@@ -122,8 +123,8 @@ class ScriptedTeacher:
                 demo_id = hub.demonstrate(job.robot_id, job.request_id, action, seen_at, wrong)
                 if wrong and demo_id and self.spec.repairs and hub.can_repair:
                     self._remember_slip(job.robot_id, _Slip(demo_id, action, accepted[0]))
-                if job.doubted_demo and demo_id:
-                    self._recall_doubted(hub, job.robot_id, job.doubted_demo)
+                if job.doubted_answer and demo_id:
+                    self._recall_doubted(hub, job.robot_id, job.doubted_answer)
         elif job.kind == "relabel":  # in the evaluation too: requests there are answered
             hub.relabel(job.robot_id, job.demo_id, job.action, repair=True)
             self.repairs += 1
@@ -179,7 +180,6 @@ class ScriptedTeacher:
             waiting = max(0, hub.queue_length - 1)
             slower = 1.0 + self.spec.queue_slowdown * waiting
             duration = self.spec.response_time.sample(self.rng) * slower
-            asked = hub.robots[req.robot_id].request
             self.job = _Job(
                 req.robot_id,
                 "request",
@@ -187,9 +187,7 @@ class ScriptedTeacher:
                 now + duration,
                 request_id=req.request_id,
                 opened_at=req.opened_at,
-                doubted_demo=asked.doubted_demo
-                if asked is not None and asked.request_id == req.request_id
-                else "",
+                doubted_answer=hub.doubted_answer(req.robot_id, req.request_id),
             )
             if self._at_start:
                 self.job.seen = self._look_at_request(

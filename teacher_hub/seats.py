@@ -72,6 +72,15 @@ class TeacherSeat:
         while len(self.answered_demos) > ANSWERS_KEPT:
             self.answered_demos.popitem(last=False)
 
+    def answer_that_stored(self, robot_id: str, demo_id: str) -> int:
+        """The request id of this seat's answer that stored ``demo_id`` (one of its newest,
+        those a "relabel" may name), or -1."""
+        if demo_id:
+            for (rid, request_id), stored in self.answered_demos.items():
+                if rid == robot_id and stored == demo_id:
+                    return request_id
+        return -1
+
     def answered(self, now: float) -> None:
         offer = self.close_offer(now)
         self.answers += 1

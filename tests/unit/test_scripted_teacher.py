@@ -90,6 +90,10 @@ class FakeHub:
     def publish_teacher_status(self) -> None:
         pass
 
+    def doubted_answer(self, rid: str, request_id: int) -> str:
+        asked = self.robots[rid].request
+        return asked.doubted_demo if asked is not None and asked.request_id == request_id else ""
+
 
 @pytest.mark.parametrize("model", ["fast", "human"])
 def test_truth_older_than_the_request_is_not_what_the_teacher_judges(model: str) -> None:

@@ -285,3 +285,46 @@ def test_an_attached_teacher_relabels_its_own_slips_through_the_hub(tmp_path):
         assert not [m for m in to_ann if isinstance(m, OfferClosed) and m.outcome == "refused"]
     finally:
         session.close()
+
+
+def test_an_offer_names_the_teachers_own_answer_behind_the_label_a_robot_doubts(tmp_path):
+    """A robot doubts a label ann's answer stored: the offer to ann names that answer by
+    its request id (what ann relabels by), and ann's desk tells its teacher so; a label
+    no seat's recent answer stored is named to nobody."""
+    session, ann, _held = _ann_holding(tmp_path)
+    keys = Keys(session.scenario.session)
+    hub = session.hub
+    assert hub is not None
+    try:
+        seat = hub.seats["ann"]
+        assert session.run_until(lambda: bool(seat.answered_demos), max_sim_time=60)
+        (rid, answered), demo_id = next(iter(seat.answered_demos.items()))
+        assert seat.answer_that_stored(rid, demo_id) == answered
+        assert seat.answer_that_stored(rid, "another-demo") == -1
+        # ann holds that robot's next request: replaced below, so she is free to be offered
+        assert session.run_until(lambda: rid in ann.desk.pending, max_sim_time=300)
+        asked = hub.robots[rid].request
+        assert asked is not None
+        to_ann = _listen(session, keys.offer("hub", "ann"))
+        for bump, doubted in ((100, demo_id), (200, "another-demo")):
+            newer = msgspec.structs.replace(
+                asked,
+                request_id=asked.request_id + bump,
+                reason="doubted_label",
+                doubted_demo=doubted,
+                doubted_action="Wait",
+            )
+            Outbox(MemoryTransport(session.bus), rid, lambda: hub.now).send(
+                keys.request(rid), newer
+            )
+            session.pump()
+            offer = next(
+                m for m in to_ann if isinstance(m, Offer) and m.request_id == newer.request_id
+            )
+            expected = answered if doubted == demo_id else -1
+            assert (offer.doubted_demo, offer.doubted_answer) == (doubted, expected)
+            assert ann.desk.doubted_answer(rid, newer.request_id) == (
+                str(answered) if expected >= 0 else ""
+            )
+    finally:
+        session.close()
