@@ -12,7 +12,8 @@ a wrong action instead, and if it sees the robot begin to carry that one out whi
 is free (``repairs``), it relabels it after ``notice_delay`` (plus a sampled correction
 time), as a person who notices a slip fixes it; a slip it did not see carried out is
 recalled when it sees the robot make that same wrong move where that same right one is
-due, or when a request shows it as the label the robot doubts (the request's
+due (in the evaluation episodes too, where the move itself is not corrected), or when a
+request shows it as the label the robot doubts (the request's
 ``doubted_demo``; attached over the network, the offer's ``doubted_answer``).
 When no request is pending it watches autonomous actions: a wrong one that finishes
 while it is free, or busy with that same robot, is corrected the same way (a robot's
@@ -228,10 +229,19 @@ class ScriptedTeacher:
     def on_autonomous_action(
         self, hub: HubCore, robot_id: str, decision_id: int, action: str, right_action: str | None
     ) -> None:
-        if not hub.corrections_enabled or right_action is None or right_action == action:
+        if right_action is None or right_action == action:
             return
-        if self._notice(hub, _Mistake(robot_id, decision_id, right_action, hub.now)):
+        if hub.corrections_enabled:
+            if self._notice(hub, _Mistake(robot_id, decision_id, right_action, hub.now)):
+                self._recall_slip(hub, robot_id, action, right_action)
+        elif hub.can_repair and self._watches(robot_id):
+            # evaluated: the move is not corrected, but a remembered slip of the teacher's
+            # behind it is relabelled, as one seen carried out is (on_taught_action)
             self._recall_slip(hub, robot_id, action, right_action)
+
+    def _watches(self, robot_id: str) -> bool:
+        """Whether a move of that robot is seen: the teacher is free or serving it."""
+        return self.job is None or self.job.robot_id == robot_id
 
     def on_taught_action(self, hub: HubCore, robot_id: str, action: str) -> None:
         """The robot carries out an answer: the teacher's last wrong label to it, if this
@@ -287,7 +297,7 @@ class ScriptedTeacher:
         (watching the robot it serves, it sees that one act). A robot already noticed
         erring is one thing to fix: its newest wrong decision is the one corrected, as
         soon as the first would have been (a robot waiting wrongly errs every step)."""
-        if self.job is not None and self.job.robot_id != seen.robot_id:
+        if not self._watches(seen.robot_id):
             self.missed_mistakes += 1
             return False
         noticed = dataclasses.replace(seen, noticed_at=seen.noticed_at + self.spec.notice_delay)

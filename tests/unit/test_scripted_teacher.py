@@ -249,6 +249,33 @@ def test_a_slip_carried_out_in_the_evaluation_episodes_is_relabelled_not_a_wrong
     assert hub.corrections == []
 
 
+@pytest.mark.parametrize("watching", [True, False])
+def test_a_remembered_slip_repeated_in_the_evaluation_is_relabelled_not_corrected(
+    watching: bool,
+) -> None:
+    """L1 did not carry out the teacher's wrong label while learning; in the evaluation it
+    makes that same wrong move (Task 2 comm seed 7 scored 88.9 % on seven of them). The
+    teacher, watching, relabels the slip and corrects nothing; busy with another robot,
+    it sees nothing and keeps the slip for the next time it is free to see it."""
+    spec = TeacherSpec(oracle="lamps:switch_off_lit", model="human", mistake_rate=1.0)
+    teacher, hub = _slip(spec)
+    teacher.on_taught_action(hub, "L1", "SwitchOff")  # its state had moved on
+    _until_idle(teacher, hub)
+    hub.teaching = False
+    if not watching:
+        _serve_another_robot(teacher, hub)
+    teacher.on_autonomous_action(hub, "L1", 7, "Wait", "SwitchOff")
+    _until_idle(teacher, hub)
+    assert hub.corrections == []
+    if watching:
+        assert hub.relabels == [("L1", "demo-1", "SwitchOff")] and teacher.repairs == 1
+    else:
+        assert hub.relabels == [] and teacher.repairs == 0
+        teacher.on_autonomous_action(hub, "L1", 8, "Wait", "SwitchOff")
+        _until_idle(teacher, hub)
+        assert hub.relabels == [("L1", "demo-1", "SwitchOff")] and hub.corrections == []
+
+
 def test_a_teacher_correcting_a_robot_sees_it_err_again_but_not_another() -> None:
     """While it corrects L1 it watches L1: L1's next wrong action is corrected too, and
     L2's, made meanwhile, goes unnoticed."""
