@@ -30,7 +30,7 @@ import msgspec
 
 from protocol.errors import ConfigError, FlexmlfdError
 from protocol.keys import KeyKind, Keys
-from protocol.messages import Clock, Status, TeacherStatus, decode
+from protocol.messages import Clock, Status, TeacherStatus, decode, wire_size
 from protocol.session import SessionConfig
 from protocol.transport import ZenohTransport
 
@@ -71,9 +71,10 @@ def sample_line(keys: Keys, key: str, payload: bytes, as_json: bool) -> tuple[st
     try:
         env = decode(payload)
     except FlexmlfdError as exc:
+        size = wire_size(payload)
         if as_json:
-            return owner, "?", json.dumps({"key": rel, "error": str(exc), "bytes": len(payload)})
-        return owner, "?", f"{rel}  undecodable ({len(payload)} bytes): {exc}"
+            return owner, "?", json.dumps({"key": rel, "error": str(exc), "bytes": size})
+        return owner, "?", f"{rel}  undecodable ({size} bytes): {exc}"
     body = msgspec.to_builtins(env.body)
     tag = env.body.TYPE
     if as_json:
@@ -182,9 +183,9 @@ def hz(
         if key is not None:
             rel = key.removeprefix(keys.root + "/")
             counts[rel] += 1
-            sizes[rel] += len(payload)
+            sizes[rel] += wire_size(payload)
             window[rel] += 1
-            window_bytes[rel] += len(payload)
+            window_bytes[rel] += wire_size(payload)
         now = time.monotonic()
         if now - last >= every:
             span = now - last

@@ -60,6 +60,7 @@ from protocol.messages import (
     TeacherStatus,
     WorldSnapshot,
     decode,
+    wire_size,
 )
 from protocol.scenario import Scenario
 from protocol.session import SessionConfig
@@ -570,7 +571,7 @@ class ViewerBridge:
             log.exception("viewer failed on a sample on %s", key)
 
     def _handle(self, key: str, payload: bytes, fetched: bool) -> None:
-        size = len(payload)
+        size = wire_size(payload)
         if fetched:
             self.traffic.fetched += 1
         else:

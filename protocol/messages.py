@@ -50,6 +50,28 @@ MAX_STR = 256
 MAX_ITEMS = 4096
 MAX_DEPTH = 6
 
+
+class OversizedPayload(bytes):
+    """A received payload over ``MAX_PAYLOAD_BYTES``, kept as its size alone (empty bytes).
+
+    Transports hand this on in place of such a payload, so that a burst of huge samples
+    copies nothing and fills no bounded queue (it would push real messages out); ``decode``
+    rejects it as it would the payload itself.
+    """
+
+    size: int
+
+    def __new__(cls, size: int) -> OversizedPayload:
+        self = super().__new__(cls)
+        self.size = size
+        return self
+
+
+def wire_size(payload: bytes) -> int:
+    """How many bytes a received payload had on the wire (an oversized one included)."""
+    return payload.size if type(payload) is OversizedPayload else len(payload)
+
+
 Json = JSON
 """Marker for free-form maps (ground truth, world snapshots): checked for plain types only."""
 
@@ -274,6 +296,8 @@ def _decode_checked(
     payload: bytes, expect: type[M] | tuple[type[Message], ...] | None = None
 ) -> Envelope:
     """``decode`` by the general path: plain msgpack, then the checks of ``_check``."""
+    if type(payload) is OversizedPayload:  # empty, so the fast path refused it
+        raise ProtocolError(f"payload of {payload.size} bytes exceeds {MAX_PAYLOAD_BYTES}")
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise ProtocolError("payload is not bytes")
     if len(payload) > MAX_PAYLOAD_BYTES:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from protocol.errors import TransportError
+from protocol.messages import MAX_PAYLOAD_BYTES, OversizedPayload
 from protocol.session import SessionConfig
 
 log = logging.getLogger(__name__)
@@ -25,6 +26,15 @@ log = logging.getLogger(__name__)
 SampleHandler = Callable[[str, bytes], None]
 LivelinessHandler = Callable[[str, bool], None]
 QueryHandler = Callable[[str], list[tuple[str, bytes]]]
+
+
+def received(payload: Any) -> bytes:
+    """A sample's payload (zenoh ``ZBytes`` or bytes) as bytes; one over the limit as its
+    size alone, neither copied nor queued (``decode`` rejects it)."""
+    size = len(payload)
+    if size > MAX_PAYLOAD_BYTES:
+        return OversizedPayload(size)
+    return payload if isinstance(payload, bytes) else payload.to_bytes()
 
 
 class Closeable(Protocol):
@@ -204,7 +214,7 @@ class ZenohTransport(Transport):
 
     def subscribe(self, keyexpr: str, handler: SampleHandler) -> Closeable:
         def on_sample(sample: Any) -> None:
-            handler(str(sample.key_expr), sample.payload.to_bytes())
+            handler(str(sample.key_expr), received(sample.payload))
 
         return self._keep(self._session.declare_subscriber(keyexpr, on_sample))
 
@@ -234,7 +244,7 @@ class ZenohTransport(Transport):
         out = []
         for reply in self._session.get(selector, timeout=timeout):
             if reply.ok is not None:
-                out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+                out.append((str(reply.ok.key_expr), received(reply.ok.payload)))
         return out
 
     def close(self) -> None:
@@ -305,9 +315,10 @@ class MemoryTransport(Transport):
 
     def put(self, key: str, payload: bytes, *, reliable: bool = True) -> None:
         self.bus.log.append((key, payload))
+        sample = received(payload)
         for expr, handler in list(self.bus.subscribers):
             if key_matches(expr, key):
-                handler(key, payload)
+                handler(key, sample)
 
     def subscribe(self, keyexpr: str, handler: SampleHandler) -> Closeable:
         entry = (keyexpr, handler)

@@ -431,6 +431,7 @@ def test_fuzz_every_key_while_a_session_learns(tmp_path, session_name, processes
         "world": summary["world_rejected"],
     }
     print(f"counted rejections {counted}")
+    assert summary["hub_inbox_dropped"] == 0  # no burst, oversized ones included, overflowed it
     assert counted == {k: expected[k] for k in counted}
     out = processes.log("up")
     assert "restart" not in out and "exited" not in out, out  # nobody died

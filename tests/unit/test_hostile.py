@@ -318,3 +318,28 @@ def test_an_inbox_is_bounded_in_samples_and_bytes_and_counts_what_it_drops():
     assert inbox.dropped == 3 and inbox.get(0.0) == ("fits", b"x" * 100)
     inbox.push("again", b"x" * 100)  # what was taken frees its bytes
     assert inbox.dropped == 3 and inbox.get(0.0)[0] == "again"
+
+
+def test_a_burst_of_oversized_samples_is_rejected_without_filling_the_inbox():
+    # 80 one-megabyte samples would fill the 64 MB inbox and push real messages out: a
+    # transport queues each as its size alone, and decode rejects it as too big.
+    from protocol.channel import Rejections
+    from protocol.errors import ProtocolError
+    from protocol.messages import MAX_PAYLOAD_BYTES, decode, wire_size
+    from protocol.transport import Inbox, MemoryTransport
+
+    transport, inbox = MemoryTransport(), Inbox(max_bytes=64 << 20)
+    transport.subscribe("s/**", inbox.push)
+    huge = b"\x00" * (MAX_PAYLOAD_BYTES + 1)
+    for _ in range(80):
+        transport.put("s/huge", huge)
+    transport.put("s/clock", encode(Clock(speed=1.0, episode=0, rejected=0), "world", 1, 1.0))
+    samples = inbox.drain()
+    assert inbox.dropped == 0 and len(samples) == 81
+    assert [wire_size(p) for _k, p in samples[:80]] == [len(huge)] * 80
+    with pytest.raises(ProtocolError, match=f"payload of {len(huge)} bytes exceeds"):
+        decode(samples[0][1], Clock)
+    rejections = Rejections("test")
+    assert all(rejections.decode(k, p, Clock) is None for k, p in samples[:80])
+    assert rejections.count == 80
+    assert rejections.decode(*samples[80], Clock).time == 1.0
