@@ -633,7 +633,9 @@ class TeacherApp(App[dict]):
 
     # -- drawing ----------------------------------------------------------------------------
     def redraw(self) -> None:
-        if not self.is_mounted:
+        # on exit the app stops running first, then its screen's widgets go, while its
+        # timers may still tick: a redraw then would find no widget
+        if not (self.is_mounted and self.is_running):
             return
         order = self.order()
         for r in order:
