@@ -427,12 +427,16 @@ class GaussianMixtureClassifier(ClassifierMixin, BaseEstimator):
     standardised units) keeps constant features and single points non-singular. An
     action with one example is fitted on that example twice: the same Gaussian (mean at
     the point, covariance ``reg_covar``), because GaussianMixture refuses one sample.
+
+    The default 0.1 (sd 0.32 of a feature's spread) is a little wider than the ball
+    readings' noise: narrower, an action shown at one or two states is a spike that a broader
+    mixture of another action outvotes a short way from its example (docs/learner.md).
     """
 
     def __init__(
         self,
         n_components: int = 3,
-        reg_covar: float = 1e-2,
+        reg_covar: float = 0.1,
         random_state: int | None = None,
     ) -> None:
         self.n_components = n_components
@@ -916,7 +920,7 @@ class CBALearner(BaseEstimator):
         gamma: str | float = "scale",
         calibration: str = "pairwise",
         n_components: int = 3,
-        reg_covar: float = 1e-2,
+        reg_covar: float = 0.1,
     ) -> None:
         self.classifier = classifier
         self.distance_multiplier = distance_multiplier

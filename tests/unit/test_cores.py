@@ -499,10 +499,10 @@ def test_a_confident_send_of_nothing_new_asks_instead(tmp_path):
 
 def test_requests_about_a_state_already_taught_alike_are_counted_as_hovering(tmp_path):
     """Task 1 without noise: each colour is one exact state. With the learner as
-    published (errors its folds never saw count, so it asks again at states it was
-    shown), a request about a state where the robot's 3 nearest stored demonstrations
-    (there, all of them) carry one action is flagged hovering by the robot and counted
-    by the hub; every other request is not."""
+    published and narrow Gaussians (errors its folds never saw count, and they are sure,
+    so it asks again at states it was shown), a request about a state where the robot's
+    3 nearest stored demonstrations (there, all of them) carry one action is flagged
+    hovering by the robot and counted by the hub; every other request is not."""
     shipped = (Path(BALLSORT) / "task1-noiseless.toml").read_text()
     tuned = (
         'learner = { classifier = "gmm", count_unseen_errors = false,'
@@ -510,7 +510,9 @@ def test_requests_about_a_state_already_taught_alike_are_counted_as_hovering(tmp
     )
     assert shipped.count(tuned) == 2
     published = tmp_path / "task1-noiseless-published.toml"
-    published.write_text(shipped.replace(tuned, 'learner = { classifier = "gmm" }'))
+    published.write_text(
+        shipped.replace(tuned, 'learner = { classifier = "gmm", reg_covar = 0.01 }')
+    )
     sc = load_scenario(published, data_dir=str(tmp_path))
     s = memory_session(tmp_path, scenario=sc)
     opened: list[tuple[str, bool, list[str]]] = []

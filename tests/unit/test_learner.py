@@ -354,7 +354,9 @@ def test_one_mislabelled_demonstration_does_not_make_the_robot_ask_forever() -> 
         assert all(d.action == "SortLeft" for d in decisions if d.autonomous)
         return float(np.mean([d.autonomous for d in decisions]))
 
-    raw = {"label_noise_share": None, "random_state": 0}  # the ceiling alone
+    # the ceiling alone, with Gaussians as narrow as then (0.01): at the default the
+    # mislabel's own Gaussian spreads over the blue cluster and lowers its confidence
+    raw = {"label_noise_share": None, "random_state": 0, "reg_covar": 0.01}
     unbounded = CBALearner("gmm", max_confidence_threshold=1.0, **raw).fit(X, y)
     assert unbounded.confidence_thresholds_[("SortLeft", "Wait")] > 0.999
     bounded = CBALearner("gmm", **raw).fit(X, y)
@@ -612,7 +614,7 @@ def test_get_params_set_params_round_trip() -> None:
         "gamma": 0.5,
         "calibration": "one_vs_rest",
         "n_components": 2,
-        "reg_covar": 0.1,
+        "reg_covar": 0.05,
     }
     assert CBALearner(**p).get_params() == p
     learner = CBALearner().set_params(**p)
@@ -756,9 +758,10 @@ def test_runner_ups_tied_at_zero_take_the_most_cautious_boundary() -> None:
     every other at 0.0. Which of those is the "runner-up" was rounding, so the threshold
     flipped between readings of one state (Task 2 shared, human-like teacher, seed 6:
     robot A asked and withdrew 327 times, each time before the teacher answered). Tied
-    runner-ups now name the boundary with the highest threshold, every time."""
+    runner-ups now name the boundary with the highest threshold, every time (here with
+    Gaussians as narrow as then, so that the posteriors saturate)."""
     X, y = clusters(np.array([[0.0, 0], [30, 0], [0, 30]]), per=8, noise=1.0, seed=2)
-    learner = CBALearner("gmm", random_state=0).fit(X, y)
+    learner = CBALearner("gmm", reg_covar=0.01, random_state=0).fit(X, y)
     names = learner.policy_.classes
     a = names.index(y[0])
     table = [list(row) for row in learner.policy_.thresholds]
@@ -1101,10 +1104,16 @@ def test_an_error_at_a_state_its_fold_never_saw_need_not_count() -> None:
     state its fold's classifier was never shown and is predicted as another action; as
     the mean of those errors every boundary's threshold sits near the top, and the robot
     asks again at states it has been shown. Left out of the thresholds, the robot acts
-    at every shown state."""
+    at every shown state. (With Gaussians as narrow as then: at the default width the
+    held-out errors are less sure and the thresholds lower.)"""
     X = np.array([[0.0, 0.0, 0.0], [220.0, 40.0, 40.0], [40.0, 70.0, 205.0], [215.0, 200.0, 50.0]])
     y = ["Wait", "SortLeft", "PassRamp", "SortRight"]
-    params = {"classifier": "gmm", "random_state": 0, "feature_widths": (255.0,) * 3}
+    params = {
+        "classifier": "gmm",
+        "reg_covar": 0.01,
+        "random_state": 0,
+        "feature_widths": (255.0,) * 3,
+    }
     counted = CBALearner(**params).fit(X, y)
     assert not all(counted.decide(x).autonomous for x in X)
     ignored = CBALearner(**params, count_unseen_errors=False).fit(X, y)
