@@ -1131,3 +1131,47 @@ def test_an_error_at_a_state_its_fold_never_saw_need_not_count() -> None:
 def test_count_unseen_errors_must_be_a_bool() -> None:
     with pytest.raises(ConfigError, match=r"^count_unseen_errors"):
         CBALearner(count_unseen_errors="no").fit(np.zeros((2, 1)), ["a", "b"])
+
+
+def test_an_action_shown_at_few_states_is_not_outvoted_a_short_way_from_its_example() -> None:
+    """Task 2 shared, human-like teacher, seed 4 at 82d389e: robot B's 14 demonstrations
+    (rounded) and two yellow readings of its evaluation with both queues empty. Its one
+    SortRight label for that flag combination lies 0.19 and 0.30 of a range away. With
+    Gaussians 0.01 wide, PassRamp's broader mixture gave PassRamp at 0.994 there; at the
+    default width the nearby example decides."""
+    X = np.array(
+        [
+            [0.0, 0.0, 0.0, 0.0, 1.0],
+            [36.4, 77.9, 219.2, 1.0, 1.0],
+            [0.0, 0.0, 0.0, 1.0, 1.0],
+            [0.0, 0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, 0.0],
+            [198.9, 189.4, 47.3, 1.0, 0.0],
+            [197.1, 188.1, 35.2, 0.0, 1.0],
+            [33.9, 55.6, 182.5, 0.0, 1.0],
+            [216.1, 44.9, 31.4, 1.0, 0.0],
+            [181.2, 46.5, 35.5, 0.0, 0.0],
+            [193.4, 49.0, 50.6, 0.0, 1.0],
+            [39.2, 73.8, 198.4, 1.0, 0.0],
+            [187.1, 35.6, 45.4, 1.0, 1.0],
+            [191.7, 164.8, 42.0, 1.0, 1.0],
+        ]
+    )
+    y = ["Wait", "SortLeft", "Wait", "Wait", "Wait", "SortRight", "PassRamp", "SortLeft"]
+    y += ["PassRamp", "PassRamp", "PassRamp", "SortLeft", "PassRamp", "SortRight"]
+    evaluated = np.array([[222.2, 202.5, 45.7, 1.0, 1.0], [243.4, 219.0, 55.0, 1.0, 1.0]])
+    shipped = {  # task2-shared.toml's learner, with its declared widths
+        "classifier": "gmm",
+        "max_distance_threshold": 0.3,
+        "min_label_probability": 0.1,
+        "count_unseen_errors": False,
+        "feature_widths": (255.0, 255.0, 255.0, 1.0, 1.0),
+        "random_state": 0,
+    }
+    narrow = CBALearner(**shipped, reg_covar=0.01).fit(X, y)
+    assert [narrow.decide(x).action for x in evaluated] == ["PassRamp", "PassRamp"]
+    assert narrow.decide(evaluated[0]).confidence > 0.99
+    learner = CBALearner(**shipped).fit(X, y)
+    for x in evaluated:
+        d = learner.decide(x)
+        assert d.action == "SortRight" and d.autonomous, d
