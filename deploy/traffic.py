@@ -182,10 +182,11 @@ def hz(
         nonlocal last
         if key is not None:
             rel = key.removeprefix(keys.root + "/")
+            size = wire_size(payload)
             counts[rel] += 1
-            sizes[rel] += wire_size(payload)
+            sizes[rel] += size
             window[rel] += 1
-            window_bytes[rel] += wire_size(payload)
+            window_bytes[rel] += size
         now = time.monotonic()
         if now - last >= every:
             span = now - last

@@ -296,12 +296,10 @@ def _decode_checked(
     payload: bytes, expect: type[M] | tuple[type[Message], ...] | None = None
 ) -> Envelope:
     """``decode`` by the general path: plain msgpack, then the checks of ``_check``."""
-    if type(payload) is OversizedPayload:  # empty, so the fast path refused it
-        raise ProtocolError(f"payload of {payload.size} bytes exceeds {MAX_PAYLOAD_BYTES}")
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise ProtocolError("payload is not bytes")
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    if (size := wire_size(payload)) > MAX_PAYLOAD_BYTES:  # an OversizedPayload reaches here
+        raise ProtocolError(f"payload of {size} bytes exceeds {MAX_PAYLOAD_BYTES}")
     try:
         raw = msgpack.unpackb(
             payload, raw=False, strict_map_key=True, max_str_len=MAX_PAYLOAD_BYTES, use_list=True
