@@ -216,9 +216,14 @@ def test_killed_hub_is_restarted_and_recovers_the_pending_requests(
         assert not any(probe.get(KeyKind.DEMO, r) for r in ROBOTS), "a demonstration slipped out"
         open_at_kill = {r: probe.open_request(r) for r in ROBOTS}
         until(lambda: "restarted hub" in processes.log("up"), 60, "the hub's restart", logs.up)
-        until(lambda: hub_log().count("recovered") >= 2, 60, "the new hub", hub_log)
+        # the first hub may be killed before it logged anything (it can start after the
+        # robots asked): read only what the restarted one wrote
+        restarted_log = lambda: hub_log().partition("restart 1:")[2]  # noqa: E731
+        until(lambda: "hub hub up" in restarted_log(), 60, "the new hub", hub_log)
         recovered_at = time.monotonic()
-        assert re.search(r"hub hub up; recovered 2 pending request\(s\)", hub_log()), hub_log()
+        assert re.search(r"hub hub up; recovered 2 pending request\(s\)", restarted_log()), (
+            hub_log()
+        )
         for rid in ROBOTS:
             # the robot kept its request open and kept deciding (status on every change
             # and as a heartbeat) while no hub was there
