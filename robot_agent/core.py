@@ -134,6 +134,7 @@ class RobotAgent:
         )
         self.mode = Mode.HELD if predecessors else Mode.STARTING
         self.state: np.ndarray | None = None
+        self.state_values: tuple[float, ...] = ()
         self.state_time = -math.inf
         self.state_seq = 0
         self.episode = 0
@@ -388,8 +389,10 @@ class RobotAgent:
 
     def _refresh_state(self) -> None:
         if self.assembler.sensors or not self.assembler.sensor_features:
-            self.state = self.assembler.vector()
-            self._recent_states.append((self.now, tuple(self.state.tolist())))
+            values = self.assembler.values_now()
+            self.state = np.array(values, dtype=float)
+            self.state_values = values  # the same, as the tuple messages and records hold
+            self._recent_states.append((self.now, values))
 
     def _state_at(self, time: float) -> tuple[float, ...] | None:
         """The robot's most recent state as of ``time`` (None: older than every state
@@ -465,9 +468,9 @@ class RobotAgent:
             # Counted once done: an action that did not happen (refused, or nothing to
             # act on) must not move a derived count (a PassCount reset by a sort of no ball
             # kept a Task 3 colour from ever being done).
-            self.assembler.on_physical_action(done.action)
-            self._share_changes()
-            self._refresh_state()
+            if self.assembler.on_physical_action(done.action):  # else the state is as it was
+                self._share_changes()
+                self._refresh_state()
         elif done.ran:  # it ran its time with nothing to act on: a wrong decision
             log.info("robot %s: %s did not happen: %s", self.rid, done.action, done.error)
         else:
@@ -550,7 +553,7 @@ class RobotAgent:
             # one repeats at every reading until the teacher finds time to correct it.
             # The policy cannot be right here, so the robot asks what to do instead.
             decision = replace(decision, reason=Reason.NOTHING_NEW)
-        state = tuple(self.state.tolist())
+        state = self.state_values
         changed = (decision.action, decision.reason, state[self._n_observed :]) != (
             self.last_decision.action,
             self.last_decision.reason,
@@ -602,9 +605,7 @@ class RobotAgent:
         self._decision_seq += 1
         self._unsure_since = None
         assert self.state is not None
-        record = ExecutedDecision(
-            self._decision_seq, tuple(self.state.tolist()), action, mode, self.episode
-        )
+        record = ExecutedDecision(self._decision_seq, self.state_values, action, mode, self.episode)
         self.history[record.decision_id] = record
         self.progress.executed(mode == "autonomous")
         while len(self.history) > self._history_size:

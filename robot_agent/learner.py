@@ -507,7 +507,8 @@ def _svm_fast_proba(clf: CalibratedSVC) -> Proba:
 
 
 def _ovr_fast_proba(clf: OneVsRestSVC) -> Proba:
-    """Single-row ``clf.predict_proba`` in plain numpy, without sklearn's per-call checks.
+    """Single-row ``clf.predict_proba`` in numpy and plain Python, without sklearn's
+    per-call checks.
 
     Re-derives libsvm's one-vs-one RBF decision values, sklearn's OvO→OvR transform and
     the per-class sigmoids; equal to ``predict_proba`` up to float rounding (tested).
@@ -524,18 +525,15 @@ def _ovr_fast_proba(clf: OneVsRestSVC) -> Proba:
 
     # W[p] holds, for pair p = (i, j), the coefficients of class i's and class j's SVs.
     starts = np.concatenate([[0], np.cumsum(svc.n_support_)])
-    pairs = [(i, j) for i in range(n_classes) for j in range(i + 1, n_classes)]
+    pairs = tuple((i, j) for i in range(n_classes) for j in range(i + 1, n_classes))
     W = np.zeros((len(pairs), len(sv)))
-    signs = np.zeros((n_classes, len(pairs)))
-    wins_i = np.zeros((n_classes, len(pairs)))
     for p, (i, j) in enumerate(pairs):
         W[p, starts[i] : starts[i + 1]] = svc.dual_coef_[j - 1, starts[i] : starts[i + 1]]
         W[p, starts[j] : starts[j + 1]] = svc.dual_coef_[i, starts[j] : starts[j + 1]]
-        signs[i, p], signs[j, p] = 1.0, -1.0
-        wins_i[i, p] = 1.0
-    wins_j = np.abs(signs) - wins_i
     intercept = svc.intercept_.copy()
-    return partial(_svm_multiclass, sv, gamma, W, intercept, signs, wins_i, wins_j, slope, offset)
+    half_slope = tuple((-0.5 * np.asarray(slope, dtype=np.float64)).tolist())
+    half_offset = tuple((-0.5 * np.asarray(offset, dtype=np.float64)).tolist())
+    return partial(_svm_multiclass, sv, gamma, W, intercept, pairs, half_slope, half_offset)
 
 
 def _gmm_fast_proba(clf: GaussianMixtureClassifier) -> Proba:

@@ -20,7 +20,8 @@ from protocol.errors import LearnerError
 
 __all__ = ["Decision", "NearestIndex", "Policy", "Reason", "couple_pairwise"]
 
-Proba = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+#: A classifier's probabilities for one standardised state, in the policy's class order.
+Proba = Callable[[NDArray[np.float64]], "NDArray[np.float64] | list[float]"]
 
 #: From this many points a distance index is a scipy KD-tree; below, a numpy scan, as
 #: fast as the tree's query up to about 2,000 points, and without importing scipy
@@ -118,6 +119,13 @@ class Decision:
         return self.reason is Reason.CONFIDENT
 
 
+def _rbf(sv: NDArray[np.float64], gamma: float, xs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The RBF kernel between ``xs`` and each support vector, in three numpy calls: a
+    decision's cost on a cold cache grows with the calls more than with the data."""
+    diff = sv - xs
+    return np.exp(np.einsum("ij,ij->i", diff, diff) * -gamma)
+
+
 def _svm_binary(
     sv: NDArray[np.float64],
     gamma: float,
@@ -127,8 +135,7 @@ def _svm_binary(
     offset: float,
     xs: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
-    p1 = _expit(-(slope * (w @ k + b) + offset))
+    p1 = _expit(-(slope * (w @ _rbf(sv, gamma, xs) + b) + offset))
     return np.array([1.0 - p1, p1])
 
 
@@ -137,23 +144,31 @@ def _svm_multiclass(
     gamma: float,
     W: NDArray[np.float64],
     intercept: NDArray[np.float64],
-    signs: NDArray[np.float64],
-    wins_i: NDArray[np.float64],
-    wins_j: NDArray[np.float64],
-    slope: NDArray[np.float64],
-    offset: NDArray[np.float64],
+    pairs: tuple[tuple[int, int], ...],
+    half_slope: tuple[float, ...],
+    half_offset: tuple[float, ...],
     xs: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
-    dec = W @ k + intercept  # one-vs-one decision values, libsvm's pair order
-    total = signs @ dec
-    votes = wins_i @ (dec >= 0) + wins_j @ (dec < 0)
-    ovr = votes + total / (3 * (np.abs(total) + 1))  # sklearn's _ovr_decision_function
-    p = _expit(-(slope * ovr + offset))
-    s = p.sum()
-    p = p / s if s != 0 else np.full(len(p), 1.0 / len(p))
-    p[(p > 1.0) & (p <= 1.0 + 1e-5)] = 1.0
-    return p
+) -> list[float]:
+    dec = W @ _rbf(sv, gamma, xs)
+    dec += intercept  # one-vs-one decision values, libsvm's pair order
+    # The rest is a few dozen numbers: plain Python, which a cold cache slows far less
+    # than a dozen more numpy calls. sklearn's _ovr_decision_function: votes won (a
+    # pair's decision >= 0 for its first class, < 0 for its second) plus the decision
+    # sum squashed into (-1/3, 1/3); then the sigmoids 1 / (1 + exp(slope * ovr +
+    # offset)) = (1 + tanh(z)) / 2, z = -(slope * ovr + offset) / 2, whose common 1/2
+    # the normalisation drops.
+    n = len(half_slope)
+    votes, total = [0.0] * n, [0.0] * n
+    for (i, j), d in zip(pairs, dec.tolist(), strict=True):
+        total[i] += d
+        total[j] -= d
+        votes[i if d >= 0 else j] += 1.0
+    p = [
+        1.0 + math.tanh(half_slope[c] * (votes[c] + t / (3.0 * (abs(t) + 1.0))) + half_offset[c])
+        for c, t in enumerate(total)
+    ]
+    s = sum(p)  # at least each share: none exceeds 1
+    return [v / s for v in p] if s != 0 else [1.0 / n] * n
 
 
 #: Pairwise probabilities are clipped to [PAIR_EPS, 1 - PAIR_EPS] before coupling, as
@@ -206,8 +221,8 @@ def _svm_coupled(
     n_classes: int,
     xs: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    k = np.exp(-gamma * ((sv - xs) ** 2).sum(axis=1))
-    dec = W @ k + intercept  # one-vs-one decision values, libsvm's pair order, > 0: first
+    dec = W @ _rbf(sv, gamma, xs)
+    dec += intercept  # one-vs-one decision values, libsvm's pair order, > 0: first
     r = np.empty((1, n_classes, n_classes))
     pair = _expit(-(slope * dec + offset))
     r[0, first, second] = pair
@@ -242,6 +257,11 @@ def _reordered_proba(
 
 
 RUNNER_UP_TIE = 1e-6  # probabilities this close to the runner-up's tie with it
+
+
+def _check_finite(x: NDArray[np.float64]) -> None:
+    if not np.isfinite(x).all():
+        raise LearnerError("state contains NaN or inf")
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,28 +305,35 @@ class Policy:
                 raise LearnerError(f"state must be a vector of numbers: {exc}") from exc
         if x.shape != (self.n_features,):
             raise LearnerError(f"state must have shape ({self.n_features},), got {x.shape}")
-        if not np.isfinite(x).all():
-            raise LearnerError("state contains NaN or inf")
         if self.tree is None:
+            _check_finite(x)
             return Decision(None, 0.0, None, self.default_threshold, math.inf, 0.0, Reason.NO_DATA)
-        distance = self.tree.nearest(x / self.distance_scale)
+        try:
+            distance = self.tree.nearest(x / self.distance_scale)
+        except ValueError:  # the KD-tree refuses NaN and inf
+            _check_finite(x)
+            raise
+        if not math.isfinite(distance):  # NaN or inf in x (or a distance past float)
+            _check_finite(x)
         if distance >= self.exact_far:
             distance = math.inf
-        xs = (x - self.mean) / self.scale
         if self.proba is None:
             action, confidence, boundary, threshold = self.classes[0], 1.0, None, 0.0
         else:
-            probs = self.proba(xs)
-            i = int(probs.argmax())
-            confidence = float(probs[i])
-            probs[i] = -1.0
-            j = int(probs.argmax())
+            # a handful of classes: the argmax and the runner-up in plain Python
+            probs = self.proba((x - self.mean) / self.scale)
+            if type(probs) is not list:
+                probs = probs.tolist()
+            n = len(probs)
+            i = max(range(n), key=probs.__getitem__)  # the first of equals, as argmax
+            confidence = probs[i]
+            others = [k for k in range(n) if k != i] or [i]
+            second = max(probs[k] for k in others)
             row = self.thresholds[i]
             # runner-ups tied with the best of them (saturated posteriors, all ≈ 0) name no
             # boundary: take the most cautious, not whichever rounding put first
-            tied = np.flatnonzero(probs >= probs[j] - RUNNER_UP_TIE)
-            if len(tied) > 1:
-                j = int(tied[np.argmax([row[k] for k in tied])])
+            tied = [k for k in others if probs[k] >= second - RUNNER_UP_TIE]
+            j = max(tied, key=row.__getitem__)  # the first of equal thresholds
             action = self.classes[i]
             boundary = (action, self.classes[j])
             threshold = row[j]

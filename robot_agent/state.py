@@ -77,13 +77,19 @@ class StateAssembler:
             sum(self.teammate_values.get((m, d.feature)) == d.value for m in self.teammates)
         )
 
-    def on_physical_action(self, action: str) -> None:
+    def on_physical_action(self, action: str) -> bool:
+        """Count a physical action that happened into the derived features; True if any
+        of their values changed."""
+        changed = False
         for name, d in self._derived.items():
+            old = self.values[name]
             if action == d.action:
-                n = self.values[name] + 1
+                n = old + 1
                 self.values[name] = min(n, d.cap) if d.cap else n
             elif action in d.reset_by or not d.reset_by:
                 self.values[name] = 0.0
+            changed = changed or self.values[name] != old
+        return changed
 
     def communicate(self, action: str) -> dict[str, float]:
         """Execute a communication action: update common values, F_e; return what to send."""
@@ -140,13 +146,17 @@ class StateAssembler:
         return changed
 
     # -- output -----------------------------------------------------------------------------
-    def vector(self) -> np.ndarray:
+    def values_now(self) -> tuple[float, ...]:
+        """The state's values in feature order (:meth:`vector` as a tuple)."""
         f = self.spec.features
         own = [self.local(n) for n in f.local]
         sent = [self.sent.get(n, 0.0) for n in f.e]
         mates = [self._teammate_value(m, n) for m in self.teammates for n in f.t]
         team = [self.team_count(n) for n in f.team]
-        return np.array(own + sent + mates + team, dtype=float)
+        return tuple(own + sent + mates + team)
+
+    def vector(self) -> np.ndarray:
+        return np.array(self.values_now(), dtype=float)
 
     def _teammate_value(self, teammate: str, name: str) -> float:
         if name in self._common:  # one value for the whole team

@@ -768,7 +768,7 @@ def test_runner_ups_tied_at_zero_take_the_most_cautious_boundary() -> None:
     for k in range(len(names)):
         if k != a:
             table[a][k] = 0.7
-    probs = learner.policy_.proba((X[0] - learner.mean_) / learner.scale_)
+    probs = np.array(learner.policy_.proba((X[0] - learner.mean_) / learner.scale_))
     probs[a] = -1.0
     first = int(probs.argmax())  # the runner-up rounding picks: not the cautious one
     cautious = next(k for k in range(len(names)) if k not in (a, first))
@@ -933,6 +933,7 @@ def test_the_one_vs_rest_learner_decides_as_its_classifier_and_cross_validates_i
     for q in [*X[:10], [1.5, 1.5], [9.0, -4.0]]:
         xs = (np.asarray(q) - learner.mean_) / learner.scale_
         expected = learner.classifier_.predict_proba(xs[None])[0]
+        np.testing.assert_allclose(learner.policy_.proba(xs), expected, rtol=0, atol=1e-12)
         assert learner.decide(q).confidence == pytest.approx(expected.max(), abs=1e-12)
     restored = pickle.loads(pickle.dumps(learner))
     assert restored.decide(X[0]) == learner.decide(X[0])
