@@ -531,8 +531,8 @@ def _ovr_fast_proba(clf: OneVsRestSVC) -> Proba:
         W[p, starts[i] : starts[i + 1]] = svc.dual_coef_[j - 1, starts[i] : starts[i + 1]]
         W[p, starts[j] : starts[j + 1]] = svc.dual_coef_[i, starts[j] : starts[j + 1]]
     intercept = svc.intercept_.copy()
-    half_slope = tuple((-0.5 * np.asarray(slope, dtype=np.float64)).tolist())
-    half_offset = tuple((-0.5 * np.asarray(offset, dtype=np.float64)).tolist())
+    half_slope = tuple(-0.5 * a for a in slope.tolist())
+    half_offset = tuple(-0.5 * b for b in offset.tolist())
     return partial(_svm_multiclass, sv, gamma, W, intercept, pairs, half_slope, half_offset)
 
 

@@ -20,8 +20,9 @@ from protocol.errors import LearnerError
 
 __all__ = ["Decision", "NearestIndex", "Policy", "Reason", "couple_pairwise"]
 
-#: A classifier's probabilities for one standardised state, in the policy's class order.
-Proba = Callable[[NDArray[np.float64]], "NDArray[np.float64] | list[float]"]
+#: A classifier's probabilities for one standardised state, in the policy's class order
+#: (a list: a decision reads a handful of numbers, in plain Python).
+Proba = Callable[[NDArray[np.float64]], list[float]]
 
 #: From this many points a distance index is a scipy KD-tree; below, a numpy scan, as
 #: fast as the tree's query up to about 2,000 points, and without importing scipy
@@ -134,9 +135,9 @@ def _svm_binary(
     slope: float,
     offset: float,
     xs: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    p1 = _expit(-(slope * (w @ _rbf(sv, gamma, xs) + b) + offset))
-    return np.array([1.0 - p1, p1])
+) -> list[float]:
+    p1 = float(_expit(-(slope * (w @ _rbf(sv, gamma, xs) + b) + offset)))
+    return [1.0 - p1, p1]
 
 
 def _svm_multiclass(
@@ -220,14 +221,14 @@ def _svm_coupled(
     second: NDArray[np.intp],
     n_classes: int,
     xs: NDArray[np.float64],
-) -> NDArray[np.float64]:
+) -> list[float]:
     dec = W @ _rbf(sv, gamma, xs)
     dec += intercept  # one-vs-one decision values, libsvm's pair order, > 0: first
     r = np.empty((1, n_classes, n_classes))
     pair = _expit(-(slope * dec + offset))
     r[0, first, second] = pair
     r[0, second, first] = 1.0 - pair
-    return couple_pairwise(r)[0]
+    return couple_pairwise(r)[0].tolist()
 
 
 def _gmm_posterior(
@@ -238,22 +239,22 @@ def _gmm_posterior(
     group: NDArray[np.intp],
     log_prior: NDArray[np.float64],
     xs: NDArray[np.float64],
-) -> NDArray[np.float64]:
+) -> list[float]:
     y = np.einsum("md,mde->me", xs - means, chol)
     lp = const - 0.5 * (y * y).sum(axis=1)  # log weight + log density of each component
     top = np.maximum.reduceat(lp, starts)
     joint = top + np.log(np.add.reduceat(np.exp(lp - top[group]), starts)) + log_prior
     joint -= joint.max()
     p = np.exp(joint)
-    return p / p.sum()
+    return (p / p.sum()).tolist()
 
 
 def _reordered_proba(
     clf: Any, cols: NDArray[np.intp], n_classes: int, xs: NDArray[np.float64]
-) -> NDArray[np.float64]:
+) -> list[float]:
     out = np.zeros(n_classes)
     out[cols] = clf.predict_proba(xs.reshape(1, -1))[0]
-    return out
+    return out.tolist()
 
 
 RUNNER_UP_TIE = 1e-6  # probabilities this close to the runner-up's tie with it
@@ -322,8 +323,6 @@ class Policy:
         else:
             # a handful of classes: the argmax and the runner-up in plain Python
             probs = self.proba((x - self.mean) / self.scale)
-            if type(probs) is not list:
-                probs = probs.tolist()
             n = len(probs)
             i = max(range(n), key=probs.__getitem__)  # the first of equals, as argmax
             confidence = probs[i]
